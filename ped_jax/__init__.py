@@ -9,3 +9,26 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 __version__ = "0.1.0"
+
+from ._coupling import Coupling
+from ._estimate import estimate, estimate_batch
+from ._maneuver import Maneuver
+from ._model import LinearModel, Model, Parameter
+from ._results import EstimationResult, History, StageRecord, Status
+from ._simulate import Simulation, simulate
+
+__all__ = [
+    "Coupling",
+    "EstimationResult",
+    "History",
+    "LinearModel",
+    "Maneuver",
+    "Model",
+    "Parameter",
+    "Simulation",
+    "StageRecord",
+    "Status",
+    "estimate",
+    "estimate_batch",
+    "simulate",
+]

@@ -1,0 +1,382 @@
+"""`estimate` and `estimate_batch`: the coupling schedule around the OEM stages."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections.abc import Iterable, Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._coupling import Coupling, resolve_coupling
+from ._maneuver import Maneuver
+from ._model import Model
+from ._oem import (
+    CONVERGED, DIVERGED, MAX_ITERATIONS, SINGULAR, SKIPPED, SOLVERS, Settings,
+    covariance, information, run_stage,
+)
+from ._problem import (
+    Structure, Transform, check_coupling, check_method, make_transform, measured_channels,
+    noise_covariance, prepare, residuals, transform_kinds,
+)
+from ._results import EstimationResult, History, StageRecord, Status
+
+logger = logging.getLogger("ped_jax")
+
+_CODE = {CONVERGED: Status.CONVERGED, MAX_ITERATIONS: Status.MAX_ITERATIONS,
+         DIVERGED: Status.DIVERGED, SINGULAR: Status.SINGULAR}
+_COVARIANCES = ("diagonal", "full")
+SINGULAR_RCOND = 1e-12  # smallest/largest eigenvalue of the scaled information matrix
+DEFAULT_DECOUPLED_ITERATIONS = 4
+DEFAULT_MAX_ITERATIONS = 20
+
+ScheduleSpec = Sequence[tuple[Coupling | str | Iterable[Iterable[str]], int]]
+
+
+# -- the pure, jittable and vmappable solve -----------------------------------------
+def _solve(struct, schedule, method, settings, z0, fixed, tr, data):
+    Z = jnp.concatenate([d.Z for d in data])
+    floor = (1e-9 * jnp.sqrt(jnp.mean(Z * Z, axis=0)) + 1e-150) ** 2
+    stages = []
+    z, active = z0, jnp.array(True)
+    final = jnp.array(-1)
+    for s, (coupling, n_iter) in enumerate(schedule):
+        out = run_stage(struct, coupling, method, settings, n_iter, z, fixed, tr, data, floor, active)
+        usable = active & (out.status != DIVERGED)
+        z = jnp.where(usable, out.z, z)
+        final = jnp.where(usable, s, final)
+        active = usable & (out.status != SINGULAR)
+        stages.append(out)
+
+    theta = tr.theta(struct.kinds, z)
+    ny, nf = len(struct.model.outputs), struct.n_free
+
+    def branch(s):
+        def at_stage(_):
+            coupling = schedule[s][0]
+            R = stages[s].R
+            es, _ = residuals(struct, coupling, theta, fixed, data)
+            return information(struct, coupling, theta, fixed, data, R), R, es
+        return at_stage
+
+    def nothing(_):
+        es, _ = residuals(struct, schedule[0][0], theta, fixed, data)
+        return jnp.full((nf, nf), jnp.nan), noise_covariance(struct, es, floor), es
+
+    branches = [nothing] + [branch(s) for s in range(len(schedule))]
+    Mfi, R, es = jax.lax.switch(final + 1, branches, None)
+    cov = covariance(Mfi)
+    return dict(theta=theta, final=final, information=Mfi, cov=cov, R=R, residuals=es, stages=stages)
+
+
+_solve_jit = eqx.filter_jit(_solve)
+
+
+@eqx.filter_jit
+def _solve_batch(struct, schedule, method, settings, z0, fixed, tr, data):
+    return jax.vmap(lambda d: _solve(struct, schedule, method, settings, z0, fixed, tr, d))(data)
+
+
+# -- setting up ----------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class _Setup:
+    struct: Structure
+    schedule: tuple
+    method: str
+    settings: Settings
+    maneuvers: tuple
+    start: dict
+    z0: jax.Array
+    fixed_values: jax.Array
+    tr: Transform
+
+
+def _as_maneuvers(maneuvers) -> tuple[Maneuver, ...]:
+    if isinstance(maneuvers, Maneuver):
+        return (maneuvers,)
+    if isinstance(maneuvers, Iterable) and not isinstance(maneuvers, (str, Mapping)):
+        ms = tuple(maneuvers)
+        if ms and all(isinstance(m, Maneuver) for m in ms):
+            return ms
+    raise TypeError("maneuvers: expected a Maneuver or a non-empty sequence of Maneuvers")
+
+
+def resolve_schedule(model: Model, schedule, maneuvers: Sequence[Maneuver], max_iterations: int):
+    """The schedule as ((Coupling, iterations), ...), checked against the data."""
+    if schedule is None:
+        measured = all(len(measured_channels(model, m)) == len(model.states) for m in maneuvers)
+        schedule = (
+            [("decoupled", DEFAULT_DECOUPLED_ITERATIONS), ("coupled", max_iterations)]
+            if measured else [("coupled", max_iterations)]
+        )
+    elif isinstance(schedule, (Coupling, str)):
+        schedule = [(schedule, max_iterations)]
+    out = []
+    for k, stage in enumerate(schedule):
+        if not (isinstance(stage, (tuple, list)) and len(stage) == 2):
+            raise TypeError(f"schedule[{k}]: expected (coupling, iterations), got {stage!r}")
+        spec, n = stage
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"schedule[{k}]: iterations must be an integer >= 1, got {n!r}")
+        try:
+            coupling = resolve_coupling(spec, model.states)
+        except (TypeError, ValueError) as err:
+            raise type(err)(f"schedule[{k}]: {err}") from None
+        check_coupling(model, maneuvers, coupling)
+        out.append((coupling, int(n)))
+    if not out:
+        raise ValueError("schedule: needs at least one (coupling, iterations) stage")
+    return tuple(out)
+
+
+def _setup(model, maneuvers, start, fixed, schedule, method, covariance_, integrator,
+           divergence_factor, max_iterations, rtol) -> tuple[_Setup, list]:
+    if not isinstance(model, Model):
+        raise TypeError(f"model: expected a ped_jax.Model, got {type(model).__name__}")
+    maneuvers = _as_maneuvers(maneuvers)
+    names = model.parameter_names
+    start = dict(start or {})
+    for n, v in start.items():
+        if n not in names:
+            raise ValueError(f"start: {n!r} is not a parameter of model {model.name!r}; parameters are {list(names)}")
+        if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(float(v)):
+            raise ValueError(f"start[{n!r}]: expected a finite number, got {v!r}")
+    if isinstance(fixed, str):
+        fixed = [fixed]
+    fixed = list(fixed or ())
+    for n in fixed:
+        if n not in names:
+            raise ValueError(f"fixed: {n!r} is not a parameter of model {model.name!r}; parameters are {list(names)}")
+    values = {**model.default_params(), **{k: float(v) for k, v in start.items()}}
+    free = tuple(n for n in names if model.parameters[n].free and n not in fixed)
+    fixed_names = tuple(n for n in names if n not in free)
+    if not free:
+        raise ValueError("fixed: every parameter is fixed; nothing to estimate")
+    if method not in SOLVERS:
+        raise ValueError(f"method: {method!r} is not one of {list(SOLVERS)}")
+    if covariance_ not in _COVARIANCES:
+        raise ValueError(f"covariance: {covariance_!r} is not one of {list(_COVARIANCES)}")
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
+        raise ValueError(f"max_iterations: must be an integer >= 1, got {max_iterations!r}")
+    if not 0 < float(rtol) < 1:
+        raise ValueError(f"rtol: must be in (0, 1), got {rtol}")
+    check_method(integrator)
+    sched = resolve_schedule(model, schedule, maneuvers, max_iterations)
+    data = prepare(model, maneuvers, divergence_factor)
+    struct = Structure(model, id(model), free, fixed_names, transform_kinds(model, free),
+                       integrator, covariance_)
+    theta0 = np.array([values[n] for n in free], dtype=np.float64)
+    tr, z0 = make_transform(model, free, theta0)
+    setup = _Setup(
+        struct=struct, schedule=sched, method=method, settings=Settings(rtol=float(rtol)),
+        maneuvers=maneuvers, start={n: values[n] for n in free}, z0=z0,
+        fixed_values=jnp.asarray([values[n] for n in fixed_names], dtype=jnp.float64), tr=tr,
+    )
+    return setup, data
+
+
+def estimate(
+    model: Model,
+    maneuvers: Maneuver | Sequence[Maneuver],
+    start: Mapping[str, float] | None = None,
+    fixed: Sequence[str] = (),
+    schedule: ScheduleSpec | Coupling | str | None = None,
+    method: str = "gauss-newton",
+    covariance: str = "diagonal",
+    integrator: str = "rk4",
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    rtol: float = 1e-6,
+    divergence_factor: float = 10.0,
+) -> EstimationResult:
+    """Estimate the model parameters from one or several maneuvers (output error, ML).
+
+    Arguments:
+        model: a :class:`Model` or :class:`LinearModel`.
+        maneuvers: one :class:`Maneuver` or several, estimated jointly (states are
+            re-initialised for each; R is common).
+        start: start values by parameter name (default: the model's values).
+        fixed: names of parameters held at their start values.
+        schedule: ``[(coupling, iterations), ...]``; a coupling is a :class:`Coupling`,
+            ``"decoupled"``, ``"coupled"``, ``"q decoupled"`` or a list of groups.
+            Each stage runs until converged or its iteration count; a stage whose
+            simulation diverges falls back to the previous stage.  Default:
+            decoupled for 4 iterations then coupled (coupled only where a state is
+            not measured).
+        method: ``"gauss-newton"`` or ``"levenberg-marquardt"`` (optimistix).
+        covariance: measurement noise covariance R, ``"diagonal"`` or ``"full"``.
+        integrator: ``"rk4"``, ``"rk2"`` or ``"euler"`` at the sample rate.
+        max_iterations: iterations of a stage given without a count.
+        rtol: convergence on the relative parameter change.
+        divergence_factor: a state more than this many times its measured
+            amplitude away from its measurement counts as diverged.
+    """
+    setup, data = _setup(model, maneuvers, start, fixed, schedule, method, covariance,
+                         integrator, divergence_factor, max_iterations, rtol)
+    out = _solve_jit(setup.struct, setup.schedule, setup.method, setup.settings,
+                     setup.z0, setup.fixed_values, setup.tr, data)
+    out = jax.tree_util.tree_map(np.asarray, out)
+    result = _to_result(setup, out, data)
+    for row in result.history.rows():
+        logger.info("iteration %d  stage %d (%s)  cost %.6g  det R %.4g  step %.3g",
+                    row["iteration"], row["stage"], row["coupling"], row["cost"], row["det_R"],
+                    row["step_norm"])
+    if result.fallback:
+        logger.warning("%s", result.fallback)
+    return result
+
+
+def estimate_batch(
+    model: Model,
+    maneuvers: Sequence[Maneuver],
+    start: Mapping[str, float] | None = None,
+    fixed: Sequence[str] = (),
+    schedule: ScheduleSpec | Coupling | str | None = None,
+    method: str = "gauss-newton",
+    covariance: str = "diagonal",
+    integrator: str = "rk4",
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    rtol: float = 1e-6,
+    divergence_factor: float = 10.0,
+) -> list[EstimationResult]:
+    """Estimate each maneuver on its own, all in one vmapped, jitted call.
+
+    The maneuvers must have the same number of samples.  Arguments as for
+    :func:`estimate`; returns one result per maneuver.
+    """
+    ms = _as_maneuvers(maneuvers)
+    lengths = {m.n_samples for m in ms}
+    if len(lengths) != 1:
+        raise ValueError(f"maneuvers: estimate_batch needs equal lengths, got {sorted(lengths)} samples")
+    setup, data = _setup(model, ms, start, fixed, schedule, method, covariance,
+                         integrator, divergence_factor, max_iterations, rtol)
+    stacked = [jax.tree_util.tree_map(lambda *a: jnp.stack(a), *data)]
+    out = _solve_batch(setup.struct, setup.schedule, setup.method, setup.settings,
+                       setup.z0, setup.fixed_values, setup.tr, stacked)
+    out = jax.tree_util.tree_map(np.asarray, out)
+    results = []
+    for b, m in enumerate(ms):
+        ob = jax.tree_util.tree_map(lambda a: a[b], out)
+        one = dataclasses.replace(setup, maneuvers=(m,))
+        results.append(_to_result(one, ob, [jax.tree_util.tree_map(lambda a: a[b], stacked[0])]))
+    return results
+
+
+# -- results ---------------------------------------------------------------------------
+def _to_result(setup: _Setup, out: dict, data) -> EstimationResult:
+    struct, model = setup.struct, setup.struct.model
+    free, nf = struct.free, struct.n_free
+    theta = out["theta"]
+    params = dict(zip(struct.fixed, np.asarray(setup.fixed_values).tolist()))
+    params.update(dict(zip(free, theta.tolist())))
+    params = {n: params[n] for n in model.parameter_names}
+
+    # History across stages: row 0 = start, then each accepted iteration.
+    it, st, cp, cost, detR, step = [], [], [], [], [], []
+    hist_theta = []
+    records = []
+    fallback, divergence = None, None
+    final = int(out["final"])
+    k = 0
+    for s, ((coupling, n_iter), so) in enumerate(zip(setup.schedule, out["stages"])):
+        code = int(so.status)
+        rows = int(np.sum(np.isfinite(so.cost)))
+        for r in range(rows):
+            k += r > 0  # a stage's row 0 re-evaluates its start under the new coupling
+            it.append(k)
+            st.append(s)
+            cp.append(coupling.label)
+            cost.append(so.cost[r])
+            detR.append(so.det_R[r])
+            step.append(so.step_norm[r])
+            hist_theta.append(so.theta[r])
+        if code == SKIPPED:
+            status, msg = "skipped", "not run: an earlier stage diverged or was singular"
+        else:
+            status = _CODE[code].value
+            msg = _CODE[code].message
+            if code == DIVERGED:
+                where = _where(model, setup.maneuvers, data, so)
+                msg = f"diverged: {where['text']}"
+                if divergence is None or s > final:
+                    divergence = {**where, "stage": s, "coupling": coupling.label}
+                if s > 0 and final >= 0:
+                    fallback = (
+                        f"stage {s} ({coupling.label}) diverged ({where['text']}); estimates are "
+                        f"from stage {final} ({setup.schedule[final][0].label})"
+                    )
+        records.append(StageRecord(coupling.label, coupling.group_names, n_iter,
+                                   int(so.iterations) if code != SKIPPED else 0, status, msg))
+    it_arr = np.array(it, dtype=int)
+    history = History(
+        iteration=it_arr, stage=np.array(st, dtype=int), coupling=tuple(cp),
+        cost=np.array(cost), det_R=np.array(detR), step_norm=np.array(step),
+        params={n: np.array([h[i] for h in hist_theta]) for i, n in enumerate(free)},
+    )
+
+    Mfi, cov = out["information"], out["cov"]
+    status, message = _final_status(setup, out, records, final, divergence, Mfi)
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0)) if final >= 0 else np.full(nf, np.nan)
+    singular = _singular(free, Mfi) if final >= 0 else []
+    if singular:  # CR bounds of the identifiable parameters only
+        keep = np.flatnonzero(~np.isin(np.array(free), singular))
+        cov = np.full((nf, nf), np.nan)
+        if keep.size:
+            cov[np.ix_(keep, keep)] = np.asarray(covariance(jnp.asarray(Mfi[np.ix_(keep, keep)])))
+        std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(std, std)
+        rel = 100.0 * std / np.abs(theta)
+    np.fill_diagonal(corr, 1.0)
+
+    e = [np.asarray(x) for x in out["residuals"]]
+    yhat = [np.asarray(d.Z) - x for d, x in zip(data, e)]
+    return EstimationResult(
+        model=model.name, free=free, fixed=struct.fixed, params=params, start=dict(setup.start),
+        std=dict(zip(free, std.tolist())), rel_std_pct=dict(zip(free, rel.tolist())),
+        correlation=corr, information=Mfi, R=np.asarray(out["R"]), outputs=model.outputs,
+        maneuvers=tuple(m.name for m in setup.maneuvers), residuals=tuple(e),
+        model_outputs=tuple(yhat), iterations=int(k), history=history,
+        stages=tuple(records),
+        coupling=setup.schedule[final][0].label if final >= 0 else "none",
+        status=status, message=message, fallback=fallback, divergence=divergence,
+    )
+
+
+def _where(model, maneuvers, data, so) -> dict:
+    """Maneuver, time and state of the first diverged maneuver of a stage."""
+    idx = np.flatnonzero(so.div_maneuver)
+    m = int(idx[0]) if idx.size else 0
+    sample, state = int(so.div_sample[m]), int(so.div_state[m])
+    t = float(data[m].t0 + sample * data[m].h)
+    name = model.states[state] if state >= 0 else None
+    what = f"state {name!r}" if name else "model outputs not finite"
+    return {"maneuver": maneuvers[m].name, "time_s": t, "sample": sample, "state": name,
+            "text": f"maneuver {maneuvers[m].name!r} at t = {t:.4f} s, {what}"}
+
+
+def _singular(free, M) -> list[str]:
+    """Free parameters involved in a (near) singular information matrix."""
+    d = np.sqrt(np.clip(np.diag(M), 0, None))
+    if not np.all(np.isfinite(M)):
+        return list(free)
+    zero = [free[i] for i in np.flatnonzero(d <= 0)]
+    s = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
+    w, V = np.linalg.eigh(M * np.outer(s, s))
+    small = w < SINGULAR_RCOND * max(w.max(), 1e-300)
+    involved = {free[i] for j in np.flatnonzero(small) for i in np.flatnonzero(np.abs(V[:, j]) > 0.2)}
+    return sorted(set(zero) | involved, key=free.index)
+
+
+def _final_status(setup, out, records, final, divergence, Mfi):
+    if final < 0:
+        return Status.DIVERGED, f"{records[0].message}; no estimation was possible"
+    singular = _singular(setup.struct.free, Mfi)
+    if singular:
+        return Status.SINGULAR, f"{Status.SINGULAR.message}: {', '.join(singular)}"
+    last = records[final]
+    status = Status(last.status)
+    return status, last.message

@@ -1,0 +1,249 @@
+"""The estimation problem as arrays: maneuver data, parameter mapping, residuals."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._coupling import Coupling
+from ._integrate import METHODS, Divergence, integrate
+from ._maneuver import Maneuver
+from ._model import Model
+from ._types import Array, Float
+
+
+class ManeuverData(eqx.Module):
+    """One maneuver as arrays, in the model's channel order."""
+
+    U: Float[Array, "N nu"]
+    Z: Float[Array, "N ny"]
+    Y: Float[Array, "N nx"]
+    x0: Float[Array, " nx"]
+    h: Float[Array, ""]
+    t0: Float[Array, ""]
+    limits: Float[Array, " nx"]
+    runaway: Float[Array, " nx"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Structure:
+    """Everything static about a problem: the jit cache key."""
+
+    model: Model = dataclasses.field(compare=False, hash=False, repr=False)
+    model_id: int
+    free: tuple[str, ...]
+    fixed: tuple[str, ...]
+    kinds: tuple[int, ...]
+    method: str
+    covariance: str
+
+    @property
+    def n_free(self) -> int:
+        return len(self.free)
+
+
+# -- parameter transform: bounded parameters live on an unbounded scale ---------
+_FREE, _BOTH, _LOWER, _UPPER = 0, 1, 2, 3
+
+
+def transform_kinds(model: Model, free: Sequence[str]) -> tuple[int, ...]:
+    kinds = []
+    for name in free:
+        lo, hi = model.parameters[name].bounds
+        kinds.append(
+            _FREE if (math.isinf(lo) and math.isinf(hi))
+            else _BOTH if (math.isfinite(lo) and math.isfinite(hi))
+            else _LOWER if math.isfinite(lo) else _UPPER
+        )
+    return tuple(kinds)
+
+
+class Transform(eqx.Module):
+    """theta = T(z): scaled for the unbounded, sigmoid / exp for the bounded."""
+
+    lo: Float[Array, " n"]
+    hi: Float[Array, " n"]
+    scale: Float[Array, " n"]
+
+    def theta(self, kinds: tuple[int, ...], z):
+        out = []
+        for i, k in enumerate(kinds):
+            lo, hi, s, zi = self.lo[i], self.hi[i], self.scale[i], z[i]
+            out.append(
+                s * zi if k == _FREE
+                else lo + (hi - lo) * jax.nn.sigmoid(zi) if k == _BOTH
+                else lo + jnp.exp(zi) if k == _LOWER
+                else hi - jnp.exp(zi)
+            )
+        return jnp.stack(out) if out else jnp.zeros((0,))
+
+
+def make_transform(model: Model, free: Sequence[str], start: np.ndarray):
+    """The Transform and the solver's start z0 for start values ``start``."""
+    kinds = transform_kinds(model, free)
+    lo = np.array([model.parameters[n].bounds[0] for n in free], dtype=np.float64)
+    hi = np.array([model.parameters[n].bounds[1] for n in free], dtype=np.float64)
+    scale = np.where(np.abs(start) > 0, np.abs(start), 1.0)
+    z0 = np.empty_like(start)
+    for i, k in enumerate(kinds):
+        if not lo[i] < start[i] < hi[i]:
+            raise ValueError(f"start[{free[i]!r}]: {start[i]} is not inside the bounds ({lo[i]}, {hi[i]})")
+        z0[i] = (
+            start[i] / scale[i] if k == _FREE
+            else math.log((start[i] - lo[i]) / (hi[i] - start[i])) if k == _BOTH
+            else math.log(start[i] - lo[i]) if k == _LOWER
+            else math.log(hi[i] - start[i])
+        )
+    return Transform(jnp.asarray(lo), jnp.asarray(hi), jnp.asarray(scale)), jnp.asarray(z0)
+
+
+def param_dict(struct: Structure, theta, fixed_values) -> dict:
+    p = {n: theta[i] for i, n in enumerate(struct.free)}
+    p.update({n: fixed_values[i] for i, n in enumerate(struct.fixed)})
+    return p
+
+
+# -- maneuver data ---------------------------------------------------------------
+def measured_channels(model: Model, maneuver: Maneuver) -> dict[str, str]:
+    """state -> channel, for the states this maneuver measures."""
+    return {
+        s: model.measurement_channel(s)
+        for s in model.states
+        if model.measurement_channel(s) in maneuver.outputs
+    }
+
+
+def prepare(
+    model: Model, maneuvers: Sequence[Maneuver], divergence_factor: float, need_outputs: bool = True
+) -> list[ManeuverData]:
+    """Check the maneuvers against the model and put them into arrays.
+
+    Without ``need_outputs`` (plain simulation) missing output channels read as zeros.
+    """
+    if not float(divergence_factor) > 0:
+        raise ValueError(f"divergence_factor: must be > 0, got {divergence_factor}")
+    out = []
+    for m in maneuvers:
+        if not isinstance(m, Maneuver):
+            raise TypeError(f"maneuvers: expected Maneuver objects, got {type(m).__name__}")
+        checks = [("inputs", model.inputs, m.inputs)]
+        if need_outputs:
+            checks.append(("outputs", model.outputs, m.outputs))
+        for field, names, chans in checks:
+            missing = [c for c in names if c not in chans]
+            if missing:
+                raise ValueError(
+                    f"maneuver {m.name!r}: missing {field} channels {missing} needed by model "
+                    f"{model.name!r}; it has {list(chans)}"
+                )
+        unknown = [s for s in m.initial_state if s not in model.states]
+        if unknown:
+            raise ValueError(f"maneuver {m.name!r}: initial_state names unknown states {unknown}")
+        meas = measured_channels(model, m)
+        n, nx = m.n_samples, len(model.states)
+        Y = np.zeros((n, nx))
+        runaway = np.full(nx, np.inf)
+        x0 = np.zeros(nx)
+        for i, s in enumerate(model.states):
+            if s in meas:
+                y = m.outputs[meas[s]]
+                Y[:, i] = y
+                scale = max(np.abs(y).max(), np.ptp(y), 1e-12)
+                runaway[i] = divergence_factor * scale
+            if s in m.initial_state:
+                x0[i] = m.initial_state[s]
+            elif s in meas:
+                x0[i] = Y[0, i]
+            else:
+                raise ValueError(
+                    f"maneuver {m.name!r}: the initial value of state {s!r} is unknown: no measured "
+                    f"channel {model.measurement_channel(s)!r} and no initial_state[{s!r}]"
+                )
+        limits = np.array([model.state_limits.get(s, np.inf) for s in model.states])
+        U = np.stack([m.inputs[c] for c in model.inputs], axis=1) if model.inputs else np.zeros((n, 0))
+        Z = np.stack([m.outputs.get(c, np.zeros(n)) for c in model.outputs], axis=1)
+        out.append(ManeuverData(
+            jnp.asarray(U), jnp.asarray(Z), jnp.asarray(Y), jnp.asarray(x0),
+            jnp.asarray(m.dt), jnp.asarray(m.time[0]), jnp.asarray(limits), jnp.asarray(runaway),
+        ))
+    return out
+
+
+def check_coupling(model: Model, maneuvers: Sequence[Maneuver], coupling: Coupling) -> None:
+    """A state can be decoupled only if it is measured in every maneuver."""
+    for m in maneuvers:
+        meas = measured_channels(model, m)
+        for s in coupling.substituted_states:
+            if s not in meas:
+                raise ValueError(
+                    f"coupling {coupling.label!r}: state {s!r} is not measured in maneuver "
+                    f"{m.name!r} (no channel {model.measurement_channel(s)!r}); a state can be "
+                    "decoupled only if it is measured (map it with Model(measured_states=...))"
+                )
+
+
+# -- simulation and residuals ------------------------------------------------------
+def simulate_data(model: Model, coupling: Coupling, method: str, d: ManeuverData, p, freeze=True):
+    """States, model outputs and divergence of one maneuver."""
+    masks = None if coupling.is_coupled else coupling.masks
+
+    def f(x, y, u):
+        return model.derivative(x, y, u, p, masks)
+
+    X, div = integrate(f, d.x0, d.U, d.Y, d.h, d.limits, d.runaway, method, freeze)
+    Yhat = jax.vmap(lambda x, u: jnp.asarray(model.output_fn(x, u, p)))(X, d.U)
+    finite = jnp.all(jnp.isfinite(Yhat), axis=1)
+    bad_out = ~jnp.all(finite)
+    first_bad = jnp.argmin(finite)
+    div = Divergence(
+        diverged=div.diverged | bad_out,
+        sample=jnp.where(div.diverged, div.sample, jnp.where(bad_out, first_bad, div.sample)),
+        state=jnp.where(div.diverged, div.state, jnp.where(bad_out, -1, div.state)),
+    )
+    return X, jnp.where(jnp.isfinite(Yhat), Yhat, 0.0), div
+
+
+def residuals(struct: Structure, coupling: Coupling, theta, fixed_values, data):
+    """Output errors e = z - y_hat per maneuver, and their divergences."""
+    p = param_dict(struct, theta, fixed_values)
+    es, divs = [], []
+    for d in data:
+        _, Yhat, div = simulate_data(struct.model, coupling, struct.method, d, p)
+        es.append(d.Z - Yhat)
+        divs.append(div)
+    return es, divs
+
+
+def noise_covariance(struct: Structure, es, floor):
+    """R = (1/N) sum e e^T over all maneuvers (diagonal unless 'full'), floored."""
+    E = jnp.concatenate(es)
+    R = E.T @ E / E.shape[0]
+    if struct.covariance == "diagonal":
+        R = jnp.diag(jnp.maximum(jnp.diag(R), floor))
+    else:
+        R = R + jnp.diag(jnp.maximum(floor - jnp.diag(R), 0.0))
+    return R
+
+
+def weighting(struct: Structure, R):
+    """W with W^T W = R^-1: residuals are weighted as e @ W.T."""
+    if struct.covariance == "diagonal":
+        return jnp.diag(1.0 / jnp.sqrt(jnp.diag(R)))
+    L = jnp.linalg.cholesky(R)
+    return jax.scipy.linalg.solve_triangular(L, jnp.eye(R.shape[0]), lower=True)
+
+
+def weighted(es, W):
+    return jnp.concatenate([(e @ W.T).ravel() for e in es])
+
+
+def check_method(method: str) -> str:
+    if method not in METHODS:
+        raise ValueError(f"integrator: {method!r} is not one of {list(METHODS)}")
+    return method

@@ -1,0 +1,99 @@
+"""`simulate`: the model over a maneuver's inputs, with any coupling."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._coupling import Coupling, resolve_coupling
+from ._maneuver import Maneuver
+from ._model import Model
+from ._problem import Structure, check_coupling, check_method, prepare, simulate_data
+
+
+@dataclasses.dataclass(frozen=True)
+class Simulation:
+    """A simulated time history: states and model outputs on the maneuver's samples.
+
+    ``diverged`` is set when a state became non-finite, overflowed, passed its
+    limit, or ran away from its measurement; ``divergence`` then says where.  The
+    integration goes on after a runaway (to show it) and freezes only at overflow.
+    """
+
+    maneuver: str
+    coupling: str
+    time: np.ndarray
+    states: np.ndarray
+    outputs: np.ndarray
+    state_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+    diverged: bool
+    message: str
+    divergence: dict | None = None
+
+    def state(self, name: str) -> np.ndarray:
+        return self.states[:, _idx(self.state_names, name, "state")]
+
+    def output(self, name: str) -> np.ndarray:
+        return self.outputs[:, _idx(self.output_names, name, "output")]
+
+
+def _idx(names, name, what):
+    try:
+        return names.index(name)
+    except ValueError:
+        raise KeyError(f"{what} {name!r} not in {list(names)}") from None
+
+
+@eqx.filter_jit
+def _run(struct: Structure, coupling: Coupling, p, d):
+    return simulate_data(struct.model, coupling, struct.method, d, p, freeze=False)
+
+
+def simulate(
+    model: Model,
+    maneuvers: Maneuver | Sequence[Maneuver],
+    params: Mapping[str, float] | None = None,
+    coupling: Coupling | str = "coupled",
+    integrator: str = "rk4",
+    divergence_factor: float = 10.0,
+) -> Simulation | list[Simulation]:
+    """Simulate ``model`` over the inputs of one maneuver (or each of several).
+
+    ``params`` overrides the model's parameter values by name.  ``coupling``
+    decouples equations as in estimation: measured states replace integrated ones
+    where KOI = 1.  Returns a :class:`Simulation` (a list for several maneuvers).
+    """
+    if not isinstance(model, Model):
+        raise TypeError(f"model: expected a ped_jax.Model, got {type(model).__name__}")
+    single = isinstance(maneuvers, Maneuver)
+    ms = (maneuvers,) if single else tuple(maneuvers)
+    values = model.default_params()
+    for n, v in dict(params or {}).items():
+        if n not in values:
+            raise ValueError(f"params: {n!r} is not a parameter of model {model.name!r}")
+        values[n] = float(v)
+    c = resolve_coupling(coupling, model.states)
+    check_coupling(model, ms, c)
+    check_method(integrator)
+    data = prepare(model, ms, divergence_factor, need_outputs=False)
+    struct = Structure(model, id(model), model.parameter_names, (), (), integrator, "diagonal")
+    p = {k: jnp.float64(v) for k, v in values.items()}
+    sims = []
+    for m, d in zip(ms, data):
+        X, Y, div = jax.tree_util.tree_map(np.asarray, _run(struct, c, p, d))
+        info, msg = None, "no divergence"
+        if bool(div.diverged):
+            k, s = int(div.sample), int(div.state)
+            name = model.states[s] if s >= 0 else None
+            info = {"maneuver": m.name, "time_s": float(m.time[k]), "sample": k, "state": name}
+            what = f"state {name!r}" if name else "model outputs not finite"
+            msg = f"diverged: maneuver {m.name!r} at t = {m.time[k]:.4f} s, {what}"
+        sims.append(Simulation(m.name, c.label, m.time, X, Y, model.states, model.outputs,
+                               bool(div.diverged), msg, info))
+    return sims[0] if single else sims

@@ -1,0 +1,120 @@
+"""A catalogue of test problems: models, truths and maneuvers."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import ped_jax as pj
+
+# -- the paper's 4x4 example (section "Equation Decoupling Technique") -------------
+PAPER_F = np.array([
+    [-0.2, -5.0, 0.0, 10.0],
+    [0.0, -1.0, 1.0, -0.2],
+    [0.0, 6.0, -1.0, 0.0],
+    [0.0, 1.0, 0.0, 0.0],
+])
+PAPER_KO = np.array([
+    [1, 1, 0, 1],
+    [1, 1, 0, 1],
+    [0, 0, 1, 0],
+    [1, 1, 0, 1],
+])
+PAPER_FSTAR = np.array([
+    [-0.2, -5.0, 0.0, 10.0],
+    [0.0, -1.0, 0.0, -0.2],
+    [0.0, 0.0, -1.0, 0.0],
+    [0.0, 1.0, 0.0, 0.0],
+])
+PAPER_STATES = ("x1", "x2", "x3", "x4")
+
+DT = 0.0125
+N_PAPER = 236
+
+
+def multistep_3211(t, t_start=0.2, unit=0.3, amplitude=1.0):
+    """A 3-2-1-1 multistep: +A for 3 units, -A for 2, +A for 1, -A for 1."""
+    edges = t_start + unit * np.cumsum([0, 3, 2, 1, 1])
+    levels = [1.0, -1.0, 1.0, -1.0]
+    u = np.zeros_like(t)
+    for k, lev in enumerate(levels):
+        u[(t >= edges[k]) & (t < edges[k + 1])] = amplitude * lev
+    return u
+
+
+# -- a stable short period: states alpha, q; input elevator -----------------------
+STABLE_TRUTH = {"Za": -1.5, "Zde": -0.2, "Ma": -8.0, "Mq": -2.5, "Mde": -10.0}
+
+
+def stable_model() -> pj.LinearModel:
+    return pj.LinearModel(
+        states=("alpha", "q"), inputs=("de",), outputs=("alpha", "q"),
+        parameters=dict(STABLE_TRUTH),
+        F=[["Za", 1.0], ["Ma", "Mq"]],
+        G=[["Zde"], ["Mde"]],
+        name="stable short period",
+    )
+
+
+def stable_maneuver(n=400, dt=0.02, amplitude=0.02, name="stable") -> pj.Maneuver:
+    """Noise-free data from the model's own coupled simulation, a 3211 elevator input."""
+    t = np.arange(n) * dt
+    de = multistep_3211(t, t_start=0.5, unit=0.5, amplitude=amplitude)
+    model = stable_model()
+    blank = pj.Maneuver(t, {"de": de}, {"alpha": np.zeros(n), "q": np.zeros(n)}, name=name)
+    sim = pj.simulate(model, blank)
+    return pj.Maneuver(t, {"de": de}, {"alpha": sim.state("alpha"), "q": sim.state("q")}, name=name)
+
+
+def with_noise(maneuver: pj.Maneuver, std: dict, seed: int) -> pj.Maneuver:
+    rng = np.random.default_rng(seed)
+    noisy = {k: maneuver.outputs[k] + s * rng.standard_normal(maneuver.n_samples) for k, s in std.items()}
+    return maneuver.with_outputs(noisy, name=f"{maneuver.name} seed {seed}")
+
+
+# -- an unstable fighter at the paper's scale: alpha, q, theta; canard input ----------
+UNSTABLE_TRUTH = {"Za": -1.2, "Zeta": -0.15, "Ma": 24.0, "Mq": -1.5, "Meta": 12.0}
+FEEDBACK = {"k_alpha": 2.5, "k_q": 0.4}  # eta = -k_alpha*alpha - k_q*q + stick
+
+
+def unstable_model() -> pj.LinearModel:
+    return pj.LinearModel(
+        states=("alpha", "q", "theta"), inputs=("eta",), outputs=("alpha", "q", "theta"),
+        parameters=dict(UNSTABLE_TRUTH),
+        F=[["Za", 1.0, 0.0], ["Ma", "Mq", 0.0], [0.0, 1.0, 0.0]],
+        G=[["Zeta"], ["Meta"], [0.0]],
+        name="unstable fighter (linear)",
+    )
+
+
+def time_to_double(F) -> float:
+    lam = np.linalg.eigvals(np.asarray(F)).real.max()
+    return float(np.log(2.0) / lam)
+
+
+def unstable_maneuver(n=N_PAPER, dt=DT, amplitude=0.02, name="3211") -> pj.Maneuver:
+    """Closed-loop (stabilised) data; the canard deflection is recorded as the input."""
+    t = np.arange(n) * dt
+    stick = multistep_3211(t, t_start=0.2, unit=0.3, amplitude=amplitude)
+    ka, kq = FEEDBACK["k_alpha"], FEEDBACK["k_q"]
+    p = UNSTABLE_TRUTH
+    closed = pj.LinearModel(
+        states=("alpha", "q", "theta"), inputs=("stick",), outputs=("alpha", "q", "theta", "eta"),
+        parameters={},
+        F=[[p["Za"] - p["Zeta"] * ka, 1.0 - p["Zeta"] * kq, 0.0],
+           [p["Ma"] - p["Meta"] * ka, p["Mq"] - p["Meta"] * kq, 0.0],
+           [0.0, 1.0, 0.0]],
+        G=[[p["Zeta"]], [p["Meta"]], [0.0]],
+        H=[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-ka, -kq, 0.0]],
+        D=[[0.0], [0.0], [0.0], [1.0]],
+    )
+    blank = pj.Maneuver(t, {"stick": stick}, {s: np.zeros(n) for s in ("alpha", "q", "theta")})
+    sim = pj.simulate(closed, blank)
+    return pj.Maneuver(
+        t, {"eta": sim.output("eta")},
+        {s: sim.output(s) for s in ("alpha", "q", "theta")}, name=name,
+    )
+
+
+def offsets(truth: dict, pct: dict) -> dict:
+    """Start values offset from the truth by the given percentages."""
+    return {k: truth[k] * (1.0 + pct[k] / 100.0) for k in pct}

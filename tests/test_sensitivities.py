@@ -1,0 +1,106 @@
+"""Forward-mode sensitivities against the paper's sensitivity equations (Eqs. 5, 6)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ped_jax as pj
+from ped_jax._integrate import integrate
+from ped_jax._problem import prepare, simulate_data
+from helpers import PAPER_F, PAPER_STATES, multistep_3211
+
+S4 = PAPER_STATES
+# A stable 4x4 system (the paper's F would overflow nothing here, but keep it tame).
+F_TRUE = PAPER_F - 3.0 * np.eye(4)
+G_TRUE = np.array([[1.0, 0.0], [0.0, 0.5], [0.3, 0.0], [0.0, 0.2]])
+
+
+def _model():
+    params = {f"p{i}{j}": float(F_TRUE[i, j]) for i in range(4) for j in range(4)}
+    F = [[f"p{i}{j}" for j in range(4)] for i in range(4)]
+    return pj.LinearModel(S4, ("u1", "u2"), S4, params, F=F, G=G_TRUE.tolist())
+
+
+def _maneuver(n=300, dt=0.01):
+    t = np.arange(n) * dt
+    u1 = multistep_3211(t, 0.2, 0.3, 1.0)
+    u2 = np.sin(3 * t)
+    # measured states: any smooth signals (they need not solve the model)
+    y = {s: 0.1 * np.cos((k + 1) * t + k) for k, s in enumerate(S4)}
+    return pj.Maneuver(t, {"u1": u1, "u2": u2}, y)
+
+
+def _fwd_sensitivity(model, coupling, d, name):
+    p0 = {k: jnp.float64(v) for k, v in model.default_params().items()}
+
+    def states(v):
+        return simulate_data(model, coupling, "rk4", d, {**p0, name: v})[0]
+
+    return np.asarray(jax.jacfwd(states)(p0[name])), np.asarray(states(p0[name]))
+
+
+def _analytic_sensitivity(coupling, d, i, j):
+    """Integrate [x; dx/dpi_ij] with the same RK4: s' = (F∘KO) s + e_i (KO x + KOI y)_j."""
+    KO = jnp.asarray(coupling.KO, dtype=jnp.float64)
+    KOI = 1.0 - KO
+    F = jnp.asarray(F_TRUE)
+    G = jnp.asarray(G_TRUE)
+    e_i = jnp.zeros(4).at[i].set(1.0)
+
+    def f(z, yy, u):
+        x, s = z[:4], z[4:]
+        y = yy[:4]
+        xdot = (F * KO) @ x + (F * KOI) @ y + G @ u
+        sdot = (F * KO) @ s + e_i * (KO[i, j] * x[j] + KOI[i, j] * y[j])
+        return jnp.concatenate([xdot, sdot])
+
+    z0 = jnp.concatenate([d.x0, jnp.zeros(4)])
+    Y = jnp.concatenate([d.Y, jnp.zeros_like(d.Y)], axis=1)
+    inf = jnp.full(8, jnp.inf)
+    Z, _ = integrate(f, z0, d.U, Y, d.h, inf, inf, "rk4")
+    return np.asarray(Z[:, 4:]), np.asarray(Z[:, :4])
+
+
+@pytest.mark.parametrize("coupling", ["coupled", "decoupled", "x3 decoupled"])
+@pytest.mark.parametrize("ij", [(0, 1), (2, 1), (3, 3)])
+def test_forward_mode_equals_sensitivity_equations(coupling, ij):
+    model = _model()
+    c = pj._coupling.resolve_coupling(coupling, S4)
+    d = prepare(model, [_maneuver()], 10.0)[0]
+    name = f"p{ij[0]}{ij[1]}"
+    sens, x = _fwd_sensitivity(model, c, d, name)
+    ref, x_ref = _analytic_sensitivity(c, d, *ij)
+    np.testing.assert_allclose(x, x_ref, rtol=1e-12, atol=1e-14)
+    scale = np.abs(ref).max()
+    assert scale > 0
+    np.testing.assert_allclose(sens, ref, rtol=1e-8, atol=1e-8 * scale)
+    if c.is_decoupled:
+        # Eq. 6: a single equation; the other states do not move with pi_ij.
+        others = [k for k in range(4) if k != ij[0]]
+        assert np.all(sens[:, others] == 0.0)
+    elif c.is_coupled and ij == (2, 1):
+        # Eq. 5: the whole coupled system responds.
+        assert np.all(np.abs(sens[-1]) > 0)
+
+
+@pytest.mark.parametrize("coupling", ["coupled", "decoupled"])
+def test_forward_mode_matches_central_differences(coupling):
+    model = _model()
+    c = pj._coupling.resolve_coupling(coupling, S4)
+    d = prepare(model, [_maneuver()], 10.0)[0]
+    p0 = {k: jnp.float64(v) for k, v in model.default_params().items()}
+    names = ["p01", "p10", "p22", "p32"]
+
+    def outputs(theta):
+        p = {**p0, **{n: theta[k] for k, n in enumerate(names)}}
+        return simulate_data(model, c, "rk4", d, p)[1].ravel()
+
+    theta0 = jnp.array([p0[n] for n in names])
+    J = np.asarray(jax.jacfwd(outputs)(theta0))
+    fd = np.empty_like(J)
+    for k in range(len(names)):
+        h = 1e-5 * max(abs(float(theta0[k])), 1.0)
+        e = jnp.zeros(len(names)).at[k].set(h)
+        fd[:, k] = (np.asarray(outputs(theta0 + e)) - np.asarray(outputs(theta0 - e))) / (2 * h)
+    np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-5 * np.abs(J).max())
