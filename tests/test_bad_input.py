@@ -1,0 +1,132 @@
+"""Bad input gives a ValueError / TypeError that names the field."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ped_jax as pj
+import helpers as H
+
+T = np.arange(50) * 0.02
+
+
+def _man(**kw):
+    base = dict(time=T, inputs={"de": np.zeros(50)}, outputs={"alpha": np.zeros(50), "q": np.zeros(50)})
+    base.update(kw)
+    return pj.Maneuver(**base)
+
+
+def test_mismatched_lengths():
+    with pytest.raises(ValueError, match=r"outputs\['q'\]: has 49 samples but time has 50"):
+        _man(outputs={"alpha": np.zeros(50), "q": np.zeros(49)})
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_non_finite_data(bad):
+    q = np.zeros(50)
+    q[17] = bad
+    with pytest.raises(ValueError, match=r"outputs\['q'\]: non-finite value .* at sample 17"):
+        _man(outputs={"alpha": np.zeros(50), "q": q})
+    t = T.copy()
+    t[3] = bad
+    with pytest.raises(ValueError, match=r"time: non-finite"):
+        _man(time=t)
+
+
+def test_time_must_be_uniform_and_increasing():
+    t = T.copy()
+    t[10] = t[9]
+    with pytest.raises(ValueError, match=r"time: not strictly increasing at sample 10"):
+        _man(time=t)
+    t = T.copy()
+    t[10] += 0.005
+    with pytest.raises(ValueError, match=r"time: non-uniform sampling at sample 10"):
+        _man(time=t)
+
+
+def test_unknown_names():
+    model, man = H.stable_model(), H.stable_maneuver()
+    with pytest.raises(ValueError, match=r"start: 'Zq' is not a parameter"):
+        pj.estimate(model, man, start={"Zq": 1.0})
+    with pytest.raises(ValueError, match=r"fixed: 'Zq' is not a parameter"):
+        pj.estimate(model, man, fixed=["Zq"])
+    with pytest.raises(ValueError, match=r"unknown state 'w'"):
+        pj.estimate(model, man, schedule=[([["alpha", "w"]], 3)])
+    with pytest.raises(TypeError, match=r"each group must be a list of state names"):
+        pj.estimate(model, man, schedule=[(["alpha", "q"], 3)])
+    with pytest.raises(ValueError, match=r"missing outputs channels \['q'\]"):
+        pj.estimate(model, pj.Maneuver(man.time, man.inputs, {"alpha": man.outputs["alpha"]}))
+    with pytest.raises(ValueError, match=r"missing inputs channels \['de'\]"):
+        pj.estimate(model, pj.Maneuver(man.time, {"dx": man.inputs["de"]}, man.outputs))
+    with pytest.raises(ValueError, match=r"params: 'Zq' is not a parameter"):
+        pj.simulate(model, man, params={"Zq": 1.0})
+    with pytest.raises(ValueError, match=r"measured_states: unknown state 'w'"):
+        pj.Model(("a",), (), ("a",), lambda x, u, p: x, lambda x, u, p: x, {"k": 1.0}, measured_states={"w": "a"})
+    with pytest.raises(KeyError, match="no channel 'zz'"):
+        man["zz"]
+
+
+def test_wrong_shapes_from_model_functions():
+    with pytest.raises(ValueError, match=r"state_fn: returns shape \(3,\), expected \(2,\)"):
+        pj.Model(("a", "b"), ("u",), ("a",), lambda x, u, p: jnp.zeros(3), lambda x, u, p: x[:1], {"k": 1.0})
+    with pytest.raises(ValueError, match=r"output_fn: returns shape \(2,\), expected \(1,\)"):
+        pj.Model(("a", "b"), ("u",), ("a",), lambda x, u, p: x, lambda x, u, p: x, {"k": 1.0})
+    with pytest.raises(ValueError, match=r"state_fn: uses parameter 'nope'"):
+        pj.Model(("a",), (), ("a",), lambda x, u, p: x * p["nope"], lambda x, u, p: x, {"k": 1.0})
+    with pytest.raises(ValueError, match=r"F: expected a 2x2 matrix"):
+        pj.LinearModel(("a", "b"), ("u",), ("a",), {"k": 1.0}, F=[["k"]])
+    with pytest.raises(ValueError, match=r"F: entry 'kk' is not a parameter"):
+        pj.LinearModel(("a",), ("u",), ("a",), {"k": 1.0}, F=[["kk"]])
+
+
+def test_invalid_ko_and_schedule():
+    model, man = H.stable_model(), H.stable_maneuver()
+    with pytest.raises(ValueError, match=r"rule \(2c\)"):
+        pj.Coupling.from_matrix(model.states, [[0, 0], [0, 1]])
+    with pytest.raises(ValueError, match=r"schedule\[0\]: iterations must be an integer >= 1"):
+        pj.estimate(model, man, schedule=[("coupled", 0)])
+    with pytest.raises(ValueError, match=r"coupling: 'sideways' is not"):
+        pj.estimate(model, man, schedule=[("sideways", 3)])
+    other = pj.Coupling.coupled(("x", "y"))
+    with pytest.raises(ValueError, match=r"coupling: built for states"):
+        pj.estimate(model, man, schedule=[(other, 3)])
+    with pytest.raises(ValueError, match=r"method: 'newton' is not one of"):
+        pj.estimate(model, man, method="newton")
+    with pytest.raises(ValueError, match=r"integrator: 'rk45' is not one of"):
+        pj.estimate(model, man, integrator="rk45")
+    with pytest.raises(ValueError, match=r"covariance: 'banded' is not one of"):
+        pj.estimate(model, man, covariance="banded")
+
+
+def test_decoupling_an_unmeasured_state():
+    model, man = H.stable_model(), H.stable_maneuver()
+    only_alpha = pj.Maneuver(man.time, man.inputs, {"alpha": man.outputs["alpha"], "q_meas": man.outputs["q"]},
+                             initial_state={"q": 0.0})
+    m2 = pj.LinearModel(("alpha", "q"), ("de",), ("alpha",), dict(H.STABLE_TRUTH),
+                        F=[["Za", 1.0], ["Ma", "Mq"]], G=[["Zde"], ["Mde"]])
+    with pytest.raises(ValueError, match=r"state 'q' is not measured in maneuver .*decoupled only if it is measured"):
+        pj.estimate(m2, only_alpha, schedule=[("decoupled", 3)])
+    # mapped explicitly, it works
+    m3 = pj.LinearModel(("alpha", "q"), ("de",), ("alpha",), dict(H.STABLE_TRUTH),
+                        F=[["Za", 1.0], ["Ma", "Mq"]], G=[["Zde"], ["Mde"]], measured_states={"q": "q_meas"})
+    r = pj.estimate(m3, only_alpha, schedule=[("decoupled", 3)])
+    assert r.stages[0].coupling == "decoupled"
+    # the default schedule stays coupled when a state is not measured
+    r = pj.estimate(m2, only_alpha, max_iterations=3)
+    assert [s.coupling for s in r.stages] == ["coupled"]
+
+
+def test_type_errors():
+    model, man = H.stable_model(), H.stable_maneuver()
+    with pytest.raises(TypeError, match="model: expected a ped_jax.Model"):
+        pj.estimate("model", man)
+    with pytest.raises(TypeError, match="maneuvers: expected a Maneuver"):
+        pj.estimate(model, {"alpha": 1})
+    with pytest.raises(TypeError, match=r"inputs: expected a mapping"):
+        pj.Maneuver(T, [1, 2], {})
+    with pytest.raises(ValueError, match=r"start\['Za'\]: expected a finite number"):
+        pj.estimate(model, man, start={"Za": float("nan")})
+    with pytest.raises(ValueError, match=r"parameter value 2.0 is not inside its bounds"):
+        pj.Parameter(2.0, bounds=(0, 1))
+    with pytest.raises(ValueError, match=r"parameters\['k'\]: parameter value 2.0 is not inside its bounds"):
+        pj.Model(("a",), (), ("a",), lambda x, u, p: x, lambda x, u, p: x, {"k": (2.0, (0, 1))})
