@@ -76,6 +76,10 @@ class Coupling:
     def from_groups(cls, states: Sequence[str], groups: Iterable[Iterable[str]]) -> Coupling:
         """From groups of state names; states named in no group form groups of one."""
         states = _check_states(states)
+        groups = list(groups)
+        for grp in groups:
+            if isinstance(grp, str) or not isinstance(grp, Iterable):
+                raise TypeError(f"coupling groups: each group must be a list of state names, got {grp!r}")
         named = [[_index(states, s, "coupling groups") for s in grp] for grp in groups]
         used = {i for grp in named for i in grp}
         named += [[i] for i in range(len(states)) if i not in used]
