@@ -216,16 +216,14 @@ def estimate(
     """
     setup, data = _setup(model, maneuvers, start, fixed, schedule, method, covariance,
                          integrator, divergence_factor, max_iterations, rtol)
-    out = _solve_jit(setup.struct, setup.schedule, setup.method, setup.settings,
+    settings = dataclasses.replace(setup.settings, progress=logger.isEnabledFor(logging.INFO))
+    out = _solve_jit(setup.struct, setup.schedule, setup.method, settings,
                      setup.z0, setup.fixed_values, setup.tr, data)
     out = jax.tree_util.tree_map(np.asarray, out)
     result = _to_result(setup, out, data)
-    for row in result.history.rows():
-        logger.info("iteration %d  stage %d (%s)  cost %.6g  det R %.4g  step %.3g",
-                    row["iteration"], row["stage"], row["coupling"], row["cost"], row["det_R"],
-                    row["step_norm"])
+    logger.info("%s after %d iterations (%s)", result.status.value, result.iterations, result.coupling)
     if result.fallback:
-        logger.warning("%s", result.fallback)
+        logger.warning("fallback: %s", result.fallback)
     return result
 
 

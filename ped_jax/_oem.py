@@ -9,6 +9,7 @@ stage runs inside one ``lax.while_loop``, so it is jittable and vmappable.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 
 import equinox as eqx
@@ -23,6 +24,7 @@ from ._problem import (
 )
 from ._types import Array, Bool, Float, Int
 
+logger = logging.getLogger("ped_jax")
 SOLVERS = ("gauss-newton", "levenberg-marquardt")
 
 # Stage status codes (mapped to ped_jax.Status by the results module).
@@ -49,6 +51,8 @@ class Settings(eqx.Module):
     """... or when the ML cost changes by less than cost_tol * (1 + |cost|)."""
     max_rejections: int = eqx.field(static=True, default=20)
     """Levenberg-Marquardt: rejected trial steps allowed on top of the iterations."""
+    progress: bool = eqx.field(static=True, default=False)
+    """Log each iteration to the 'ped_jax' logger as it happens."""
 
 
 class StageOut(eqx.Module):
@@ -156,6 +160,9 @@ def run_stage(
         def put(arr, v):
             return jnp.where(record, arr.at[i].set(v), arr)
 
+        if settings.progress:
+            jax.debug.callback(_progress, coupling.label, record, i, cost, jnp.linalg.det(R),
+                               jnp.where(first, 0.0, jnp.linalg.norm(theta - prev)), failed)
         n_acc = c["n_acc"] + record
         k = c["k"] + 1
         out_of_steps = (n_acc >= k_rows) | (k >= k_rows + (0 if is_gn else settings.max_rejections))
@@ -186,6 +193,14 @@ def run_stage(
         theta=c["theta"], cost=c["cost"], det_R=c["det_R"], step_norm=c["step_norm"],
         div_maneuver=c["div_m"], div_sample=c["div_s"], div_state=c["div_x"],
     )
+
+
+def _progress(label, record, i, cost, det_R, step, failed):
+    if bool(record):
+        logger.info("  %-14s iteration %2d  cost %14.6f  det R %11.4e  step %10.3e%s", label, int(i),
+                    float(cost), float(det_R), float(step), "  DIVERGED" if bool(failed) else "")
+    elif bool(failed):
+        logger.info("  %-14s diverged", label)
 
 
 def information(struct: Structure, coupling: Coupling, theta, fixed, data, R):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 import ped_jax as pj
+from ped_jax import _examples as examples
 
 # -- the paper's 4x4 example (section "Equation Decoupling Technique") -------------
 PAPER_F = np.array([
@@ -31,14 +32,7 @@ DT = 0.0125
 N_PAPER = 236
 
 
-def multistep_3211(t, t_start=0.2, unit=0.3, amplitude=1.0):
-    """A 3-2-1-1 multistep: +A for 3 units, -A for 2, +A for 1, -A for 1."""
-    edges = t_start + unit * np.cumsum([0, 3, 2, 1, 1])
-    levels = [1.0, -1.0, 1.0, -1.0]
-    u = np.zeros_like(t)
-    for k, lev in enumerate(levels):
-        u[(t >= edges[k]) & (t < edges[k + 1])] = amplitude * lev
-    return u
+multistep_3211 = examples.multistep_3211
 
 
 # -- a stable short period: states alpha, q; input elevator -----------------------
@@ -71,19 +65,9 @@ def with_noise(maneuver: pj.Maneuver, std: dict, seed: int) -> pj.Maneuver:
     return maneuver.with_outputs(noisy, name=f"{maneuver.name} seed {seed}")
 
 
-# -- an unstable fighter at the paper's scale: alpha, q, theta; canard input ----------
-UNSTABLE_TRUTH = {"Za": -1.2, "Zeta": -0.15, "Ma": 24.0, "Mq": -1.5, "Meta": 12.0}
-FEEDBACK = {"k_alpha": 2.5, "k_q": 0.4}  # eta = -k_alpha*alpha - k_q*q + stick
-
-
-def unstable_model() -> pj.LinearModel:
-    return pj.LinearModel(
-        states=("alpha", "q", "theta"), inputs=("eta",), outputs=("alpha", "q", "theta"),
-        parameters=dict(UNSTABLE_TRUTH),
-        F=[["Za", 1.0, 0.0], ["Ma", "Mq", 0.0], [0.0, 1.0, 0.0]],
-        G=[["Zeta"], ["Meta"], [0.0]],
-        name="unstable fighter (linear)",
-    )
+# -- an unstable fighter at the paper's scale (the package's built-in example) ------
+UNSTABLE_TRUTH = examples.UNSTABLE_TRUTH
+unstable_model = examples.unstable_linear_model
 
 
 def time_to_double(F) -> float:
@@ -93,26 +77,7 @@ def time_to_double(F) -> float:
 
 def unstable_maneuver(n=N_PAPER, dt=DT, amplitude=0.02, name="3211") -> pj.Maneuver:
     """Closed-loop (stabilised) data; the canard deflection is recorded as the input."""
-    t = np.arange(n) * dt
-    stick = multistep_3211(t, t_start=0.2, unit=0.3, amplitude=amplitude)
-    ka, kq = FEEDBACK["k_alpha"], FEEDBACK["k_q"]
-    p = UNSTABLE_TRUTH
-    closed = pj.LinearModel(
-        states=("alpha", "q", "theta"), inputs=("stick",), outputs=("alpha", "q", "theta", "eta"),
-        parameters={},
-        F=[[p["Za"] - p["Zeta"] * ka, 1.0 - p["Zeta"] * kq, 0.0],
-           [p["Ma"] - p["Meta"] * ka, p["Mq"] - p["Meta"] * kq, 0.0],
-           [0.0, 1.0, 0.0]],
-        G=[[p["Zeta"]], [p["Meta"]], [0.0]],
-        H=[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-ka, -kq, 0.0]],
-        D=[[0.0], [0.0], [0.0], [1.0]],
-    )
-    blank = pj.Maneuver(t, {"stick": stick}, {s: np.zeros(n) for s in ("alpha", "q", "theta")})
-    sim = pj.simulate(closed, blank)
-    return pj.Maneuver(
-        t, {"eta": sim.output("eta")},
-        {s: sim.output(s) for s in ("alpha", "q", "theta")}, name=name,
-    )
+    return examples.unstable_linear_maneuver(n=n, dt=dt, amplitude=amplitude, name=name)
 
 
 def offsets(truth: dict, pct: dict) -> dict:

@@ -1,0 +1,35 @@
+"""Command line: ``python -m ped_jax demo [--out DIR]``."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ped_jax", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser("demo", help="run the built-in demonstration")
+    demo.add_argument("--out", default="ped_jax_demo", help="output folder (default ./ped_jax_demo)")
+    demo.add_argument("--quiet", action="store_true", help="no per-iteration progress")
+    est = sub.add_parser("estimate", help="estimate from a TOML configuration file")
+    est.add_argument("config", help="path of the CONFIG.toml")
+    est.add_argument("--out", default=None, help="output folder (overrides the config)")
+    est.add_argument("--quiet", action="store_true", help="no per-iteration progress")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(message)s", stream=sys.stdout)
+    if not args.quiet:
+        logging.getLogger("ped_jax").setLevel(logging.INFO)
+    if args.command == "demo":
+        from ._demo_linear import run
+
+        run()
+        return 0
+    from ._cli import run_config
+
+    return run_config(args.config, out=args.out)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

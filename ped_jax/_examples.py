@@ -1,0 +1,70 @@
+"""Built-in example data: a linear unstable fighter at the paper's scale.
+
+The airframe (alpha, q, theta; canard input) has a short-period time to double
+of 0.195 s.  The data come from the closed loop (alpha/q feedback to the canard),
+so the recorded canard deflection is correlated with the motion, as in flight.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._maneuver import Maneuver
+from ._model import LinearModel
+from ._simulate import simulate
+
+DT = 0.0125
+N_SAMPLES = 236
+UNSTABLE_TRUTH = {"Za": -1.2, "Zeta": -0.15, "Ma": 24.0, "Mq": -1.5, "Meta": 12.0}
+FEEDBACK = {"k_alpha": 2.5, "k_q": 0.4}  # eta = -k_alpha*alpha - k_q*q + stick
+STATES = ("alpha", "q", "theta")
+
+
+def multistep_3211(t, t_start=0.2, unit=0.3, amplitude=1.0):
+    """A 3-2-1-1 multistep: +A for 3 units, -A for 2, +A for 1, -A for 1."""
+    t = np.asarray(t, dtype=np.float64)
+    edges = t_start + unit * np.cumsum([0, 3, 2, 1, 1])
+    u = np.zeros_like(t)
+    for k, level in enumerate((1.0, -1.0, 1.0, -1.0)):
+        u[(t >= edges[k]) & (t < edges[k + 1])] = amplitude * level
+    return u
+
+
+def unstable_linear_model(params: dict | None = None) -> LinearModel:
+    """The open-loop airframe x' = F x + G eta, with y = x."""
+    return LinearModel(
+        states=STATES, inputs=("eta",), outputs=STATES,
+        parameters={**UNSTABLE_TRUTH, **dict(params or {})},
+        F=[["Za", 1.0, 0.0], ["Ma", "Mq", 0.0], [0.0, 1.0, 0.0]],
+        G=[["Zeta"], ["Meta"], [0.0]],
+        name="unstable fighter (linear)",
+    )
+
+
+def unstable_linear_maneuver(n=N_SAMPLES, dt=DT, amplitude=0.02, noise=None, seed=0, name="3211") -> Maneuver:
+    """Closed-loop 3211 data; the canard deflection is recorded as the input.
+
+    ``noise``: optional channel -> white noise std, added with ``seed``.
+    """
+    t = np.arange(n) * dt
+    stick = multistep_3211(t, t_start=0.2, unit=0.3, amplitude=amplitude)
+    ka, kq = FEEDBACK["k_alpha"], FEEDBACK["k_q"]
+    p = UNSTABLE_TRUTH
+    closed = LinearModel(
+        states=STATES, inputs=("stick",), outputs=STATES + ("eta",), parameters={},
+        F=[[p["Za"] - p["Zeta"] * ka, 1.0 - p["Zeta"] * kq, 0.0],
+           [p["Ma"] - p["Meta"] * ka, p["Mq"] - p["Meta"] * kq, 0.0],
+           [0.0, 1.0, 0.0]],
+        G=[[p["Zeta"]], [p["Meta"]], [0.0]],
+        H=[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-ka, -kq, 0.0]],
+        D=[[0.0], [0.0], [0.0], [1.0]],
+        name="closed loop",
+    )
+    blank = Maneuver(t, {"stick": stick}, {}, initial_state={s: 0.0 for s in STATES})
+    sim = simulate(closed, blank)
+    outputs = {s: sim.output(s) for s in STATES}
+    if noise:
+        rng = np.random.default_rng(seed)
+        outputs = {k: v + noise.get(k, 0.0) * rng.standard_normal(n) for k, v in outputs.items()}
+    return Maneuver(t, {"eta": sim.output("eta")}, outputs, name=name,
+                    units={"alpha": "rad", "q": "rad/s", "theta": "rad", "eta": "rad"})
