@@ -23,6 +23,7 @@ from ._problem import (
     Structure, Transform, check_coupling, check_method, make_transform, measured_channels,
     noise_covariance, prepare, residuals, transform_kinds,
 )
+from ._per_maneuver import layout, qualified
 from ._results import EstimationResult, History, StageRecord, Status
 
 logger = logging.getLogger("ped_jax")
@@ -78,7 +79,10 @@ _solve_jit = eqx.filter_jit(_solve)
 
 @eqx.filter_jit
 def _solve_batch(struct, schedule, method, settings, z0, fixed, tr, data):
-    return jax.vmap(lambda d: _solve(struct, schedule, method, settings, z0, fixed, tr, d))(data)
+    def one(z, t, d):
+        return _solve(struct, schedule, method, settings, z, fixed, t, d)
+
+    return jax.vmap(one)(z0, tr, data)
 
 
 # -- setting up ----------------------------------------------------------------------
@@ -89,10 +93,29 @@ class _Setup:
     method: str
     settings: Settings
     maneuvers: tuple
-    start: dict
+    start: dict  # free name (qualified for per-maneuver) -> start value
+    maneuver_free: tuple  # qualified names of the free per-maneuver parameters
+    maneuver_values: dict  # maneuver -> per-maneuver parameter -> start value
     z0: jax.Array
     fixed_values: jax.Array
     tr: Transform
+
+
+@dataclasses.dataclass(frozen=True)
+class _Options:
+    start: Mapping[str, float] | None
+    fixed: Sequence[str]
+    schedule: object
+    method: str
+    covariance: str
+    integrator: str
+    max_iterations: int
+    rtol: float
+    divergence_factor: float
+    initial_states: object
+    output_biases: object
+    state_biases: object
+    R_per_maneuver: bool
 
 
 def _as_maneuvers(maneuvers) -> tuple[Maneuver, ...]:
@@ -133,47 +156,52 @@ def resolve_schedule(model: Model, schedule, maneuvers: Sequence[Maneuver], max_
     return tuple(out)
 
 
-def _setup(model, maneuvers, start, fixed, schedule, method, covariance_, integrator,
-           divergence_factor, max_iterations, rtol) -> tuple[_Setup, list]:
+def _setup(model, maneuvers, o: _Options) -> tuple[_Setup, list]:
     if not isinstance(model, Model):
         raise TypeError(f"model: expected a ped_jax.Model, got {type(model).__name__}")
     maneuvers = _as_maneuvers(maneuvers)
     names = model.parameter_names
-    start = dict(start or {})
+    start = dict(o.start or {})
     for n, v in start.items():
-        if n not in names:
-            raise ValueError(f"start: {n!r} is not a parameter of model {model.name!r}; parameters are {list(names)}")
         if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(float(v)):
             raise ValueError(f"start[{n!r}]: expected a finite number, got {v!r}")
-    if isinstance(fixed, str):
-        fixed = [fixed]
-    fixed = list(fixed or ())
-    for n in fixed:
-        if n not in names:
-            raise ValueError(f"fixed: {n!r} is not a parameter of model {model.name!r}; parameters are {list(names)}")
-    values = {**model.default_params(), **{k: float(v) for k, v in start.items()}}
+    fixed = [o.fixed] if isinstance(o.fixed, str) else list(o.fixed or ())
+    if o.method not in SOLVERS:
+        raise ValueError(f"method: {o.method!r} is not one of {list(SOLVERS)}")
+    if o.covariance not in _COVARIANCES:
+        raise ValueError(f"covariance: {o.covariance!r} is not one of {list(_COVARIANCES)}")
+    mi = o.max_iterations
+    if isinstance(mi, bool) or not isinstance(mi, int) or mi < 1:
+        raise ValueError(f"max_iterations: must be an integer >= 1, got {mi!r}")
+    if not 0 < float(o.rtol) < 1:
+        raise ValueError(f"rtol: must be in (0, 1), got {o.rtol}")
+    check_method(o.integrator)
+    sched = resolve_schedule(model, o.schedule, maneuvers, mi)
+    data = prepare(model, maneuvers, o.divergence_factor)
+
     free = tuple(n for n in names if model.parameters[n].free and n not in fixed)
     fixed_names = tuple(n for n in names if n not in free)
-    if not free:
+    lay, data, used = layout(model, maneuvers, data, len(free), o.initial_states, o.output_biases,
+                             o.state_biases, start, fixed)
+    for field, keys in (("start", start), ("fixed", fixed)):
+        for n in keys:
+            if n not in names and n not in used:
+                raise ValueError(
+                    f"{field}: {n!r} is not a parameter of model {model.name!r} nor a per-maneuver "
+                    f"parameter; parameters are {list(names)}"
+                    + (f", per-maneuver {list(lay.names)}" if lay.names else "")
+                )
+    if not free and not lay.free:
         raise ValueError("fixed: every parameter is fixed; nothing to estimate")
-    if method not in SOLVERS:
-        raise ValueError(f"method: {method!r} is not one of {list(SOLVERS)}")
-    if covariance_ not in _COVARIANCES:
-        raise ValueError(f"covariance: {covariance_!r} is not one of {list(_COVARIANCES)}")
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
-        raise ValueError(f"max_iterations: must be an integer >= 1, got {max_iterations!r}")
-    if not 0 < float(rtol) < 1:
-        raise ValueError(f"rtol: must be in (0, 1), got {rtol}")
-    check_method(integrator)
-    sched = resolve_schedule(model, schedule, maneuvers, max_iterations)
-    data = prepare(model, maneuvers, divergence_factor)
-    struct = Structure(model, id(model), free, fixed_names, transform_kinds(model, free),
-                       integrator, covariance_)
-    theta0 = np.array([values[n] for n in free], dtype=np.float64)
-    tr, z0 = make_transform(model, free, theta0)
+    values = {**model.default_params(), **{k: float(v) for k, v in start.items() if k in names}}
+    struct = Structure(model, id(model), free, fixed_names, transform_kinds(model, free) + (0,) * len(lay.free),
+                       o.integrator, o.covariance, len(lay.free), bool(o.R_per_maneuver))
+    theta0 = np.concatenate([np.array([values[n] for n in free], dtype=np.float64), lay.start])
+    tr, z0 = make_transform(model, free, theta0, lay.scale)
     setup = _Setup(
-        struct=struct, schedule=sched, method=method, settings=Settings(rtol=float(rtol)),
-        maneuvers=maneuvers, start={n: values[n] for n in free}, z0=z0,
+        struct=struct, schedule=sched, method=o.method, settings=Settings(rtol=float(o.rtol)),
+        maneuvers=maneuvers, start=dict(zip(free + lay.free, theta0.tolist())),
+        maneuver_free=lay.free, maneuver_values=lay.values, z0=z0,
         fixed_values=jnp.asarray([values[n] for n in fixed_names], dtype=jnp.float64), tr=tr,
     )
     return setup, data
@@ -186,7 +214,12 @@ def estimate(
     fixed: Sequence[str] = (),
     schedule: ScheduleSpec | Coupling | str | None = None,
     method: str = "gauss-newton",
+    *,
+    initial_states: Sequence[str] | Mapping[str, float] | None = None,
+    output_biases: Sequence[str] | Mapping[str, float] | None = None,
+    state_biases: Sequence[str] | Mapping[str, float] | None = None,
     covariance: str = "diagonal",
+    R_per_maneuver: bool = False,
     integrator: str = "rk4",
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     rtol: float = 1e-6,
@@ -196,10 +229,12 @@ def estimate(
 
     Arguments:
         model: a :class:`Model` or :class:`LinearModel`.
-        maneuvers: one :class:`Maneuver` or several, estimated jointly (states are
-            re-initialised for each; R is common).
-        start: start values by parameter name (default: the model's values).
-        fixed: names of parameters held at their start values.
+        maneuvers: one :class:`Maneuver` or several, estimated jointly: the model
+            parameters are shared, states are re-initialised for each.
+        start: start values by parameter name (default: the model's values).  A
+            per-maneuver parameter is named plain (all maneuvers) or qualified,
+            ``"x0_q[m2]"`` (one maneuver).
+        fixed: names of parameters held at their start values (same naming).
         schedule: ``[(coupling, iterations), ...]``; a coupling is a :class:`Coupling`,
             ``"decoupled"``, ``"coupled"``, ``"q decoupled"`` or a list of groups.
             Each stage runs until converged or its iteration count; a stage whose
@@ -207,15 +242,25 @@ def estimate(
             decoupled for 4 iterations then coupled (coupled only where a state is
             not measured).
         method: ``"gauss-newton"`` or ``"levenberg-marquardt"`` (optimistix).
+        initial_states: states whose initial value ``x0_<state>`` is estimated per
+            maneuver (start: the first measured sample, or the value given here).
+            The others are fixed at the first measured sample or
+            ``Maneuver.initial_state``.
+        output_biases: outputs with a per-maneuver bias ``bias_<output>`` added
+            (a sensor offset); start 0 or the value given.
+        state_biases: states with a per-maneuver bias ``bias_<state>_dot`` added to
+            their state equation (a trim error); start 0 or the value given.
         covariance: measurement noise covariance R, ``"diagonal"`` or ``"full"``.
+        R_per_maneuver: one R per maneuver instead of a common one.
         integrator: ``"rk4"``, ``"rk2"`` or ``"euler"`` at the sample rate.
         max_iterations: iterations of a stage given without a count.
         rtol: convergence on the relative parameter change.
         divergence_factor: a state more than this many times its measured
             amplitude away from its measurement counts as diverged.
     """
-    setup, data = _setup(model, maneuvers, start, fixed, schedule, method, covariance,
-                         integrator, divergence_factor, max_iterations, rtol)
+    o = _Options(start, fixed, schedule, method, covariance, integrator, max_iterations, rtol,
+                 divergence_factor, initial_states, output_biases, state_biases, R_per_maneuver)
+    setup, data = _setup(model, maneuvers, o)
     settings = dataclasses.replace(setup.settings, progress=logger.isEnabledFor(logging.INFO))
     out = _solve_jit(setup.struct, setup.schedule, setup.method, settings,
                      setup.z0, setup.fixed_values, setup.tr, data)
@@ -234,6 +279,10 @@ def estimate_batch(
     fixed: Sequence[str] = (),
     schedule: ScheduleSpec | Coupling | str | None = None,
     method: str = "gauss-newton",
+    *,
+    initial_states: Sequence[str] | Mapping[str, float] | None = None,
+    output_biases: Sequence[str] | Mapping[str, float] | None = None,
+    state_biases: Sequence[str] | Mapping[str, float] | None = None,
     covariance: str = "diagonal",
     integrator: str = "rk4",
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
@@ -243,33 +292,40 @@ def estimate_batch(
     """Estimate each maneuver on its own, all in one vmapped, jitted call.
 
     The maneuvers must have the same number of samples.  Arguments as for
-    :func:`estimate`; returns one result per maneuver.
+    :func:`estimate` (per-maneuver parameters are named plain); returns one
+    result per maneuver.
     """
     ms = _as_maneuvers(maneuvers)
     lengths = {m.n_samples for m in ms}
     if len(lengths) != 1:
         raise ValueError(f"maneuvers: estimate_batch needs equal lengths, got {sorted(lengths)} samples")
-    setup, data = _setup(model, ms, start, fixed, schedule, method, covariance,
-                         integrator, divergence_factor, max_iterations, rtol)
-    stacked = [jax.tree_util.tree_map(lambda *a: jnp.stack(a), *data)]
-    out = _solve_batch(setup.struct, setup.schedule, setup.method, setup.settings,
-                       setup.z0, setup.fixed_values, setup.tr, stacked)
+    o = _Options(start, fixed, schedule, method, covariance, integrator, max_iterations, rtol,
+                 divergence_factor, initial_states, output_biases, state_biases, False)
+    setups, datas = zip(*(_setup(model, [m], o) for m in ms))
+    s0 = setups[0]
+    stack = lambda *a: jnp.stack(a)  # noqa: E731
+    z0 = jnp.stack([s.z0 for s in setups])
+    tr = jax.tree_util.tree_map(stack, *[s.tr for s in setups])
+    data = [jax.tree_util.tree_map(stack, *[d[0] for d in datas])]
+    out = _solve_batch(s0.struct, s0.schedule, s0.method, s0.settings, z0, s0.fixed_values, tr, data)
     out = jax.tree_util.tree_map(np.asarray, out)
-    results = []
-    for b, m in enumerate(ms):
-        ob = jax.tree_util.tree_map(lambda a: a[b], out)
-        one = dataclasses.replace(setup, maneuvers=(m,))
-        results.append(_to_result(one, ob, [jax.tree_util.tree_map(lambda a: a[b], stacked[0])]))
-    return results
+    return [
+        _to_result(s, jax.tree_util.tree_map(lambda a: a[b], out), d)
+        for b, (s, d) in enumerate(zip(setups, datas))
+    ]
 
 
 # -- results ---------------------------------------------------------------------------
 def _to_result(setup: _Setup, out: dict, data) -> EstimationResult:
     struct, model = setup.struct, setup.struct.model
-    free, nf = struct.free, struct.n_free
+    free, nf = struct.free + setup.maneuver_free, struct.n_free
     theta = out["theta"]
     params = dict(zip(struct.fixed, np.asarray(setup.fixed_values).tolist()))
     params.update(dict(zip(free, theta.tolist())))
+    maneuver_params = {
+        m: {n: params.get(qualified(n, m), v) for n, v in vals.items()}
+        for m, vals in setup.maneuver_values.items()
+    }
     params = {n: params[n] for n in model.parameter_names}
 
     # History across stages: row 0 = start, then each accepted iteration.
@@ -332,10 +388,19 @@ def _to_result(setup: _Setup, out: dict, data) -> EstimationResult:
 
     e = [np.asarray(x) for x in out["residuals"]]
     yhat = [np.asarray(d.Z) - x for d, x in zip(data, e)]
+    n_model = len(struct.free)
+    maneuver_std = {m: {} for m in setup.maneuver_values}
+    for q, sd in zip(setup.maneuver_free, std[n_model:]):
+        name, m = q[:-1].split("[", 1)
+        maneuver_std[m][name] = float(sd)
+    R = np.asarray(out["R"])
     return EstimationResult(
-        model=model.name, free=free, fixed=struct.fixed, params=params, start=dict(setup.start),
-        std=dict(zip(free, std.tolist())), rel_std_pct=dict(zip(free, rel.tolist())),
-        correlation=corr, information=Mfi, R=np.asarray(out["R"]), outputs=model.outputs,
+        model=model.name, free=struct.free, fixed=struct.fixed, params=params,
+        start={n: setup.start[n] for n in struct.free},
+        std=dict(zip(struct.free, std[:n_model].tolist())),
+        rel_std_pct=dict(zip(struct.free, rel[:n_model].tolist())),
+        maneuver_free=setup.maneuver_free, maneuver_params=maneuver_params, maneuver_std=maneuver_std,
+        correlation=corr, information=Mfi, R=R if struct.R_per_maneuver else R[0], outputs=model.outputs,
         maneuvers=tuple(m.name for m in setup.maneuvers), residuals=tuple(e),
         model_outputs=tuple(yhat), iterations=int(k), history=history,
         stages=tuple(records),

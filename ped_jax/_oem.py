@@ -59,7 +59,7 @@ class StageOut(eqx.Module):
     """What one coupling stage returns: arrays only (vmappable)."""
 
     z: Float[Array, " n"]
-    R: Float[Array, "ny ny"]
+    R: Float[Array, "M ny ny"]
     status: Int[Array, ""]
     iterations: Int[Array, ""]
     theta: Float[Array, "k n"]
@@ -72,10 +72,15 @@ class StageOut(eqx.Module):
 
 
 def ml_cost(es, W, R):
-    """Negative log-likelihood 1/2 Σ eᵀR⁻¹e + N/2 ln det R (without the 2π term)."""
-    N = sum(e.shape[0] for e in es)
+    """Negative log-likelihood Σ_m [1/2 Σ eᵀR⁻¹e + N_m/2 ln det R_m] (without 2π)."""
     r = weighted(es, W)
-    return 0.5 * jnp.sum(r * r) + 0.5 * N * jnp.linalg.slogdet(R)[1]
+    return 0.5 * jnp.sum(r * r) + 0.5 * sum(e.shape[0] * jnp.linalg.slogdet(R[m])[1] for m, e in enumerate(es))
+
+
+def mean_det(es, R):
+    """det R; per maneuver, the sample-weighted geometric mean of the det R_m."""
+    N = sum(e.shape[0] for e in es)
+    return jnp.exp(sum(e.shape[0] * jnp.linalg.slogdet(R[m])[1] for m, e in enumerate(es)) / N)
 
 
 def run_stage(
@@ -103,7 +108,7 @@ def run_stage(
         es, _ = errors(z)
         return weighted(es, W), None
 
-    R0 = jnp.eye(len(struct.model.outputs))
+    R0 = jnp.broadcast_to(jnp.eye(len(struct.model.outputs)), (M,) + (len(struct.model.outputs),) * 2)
     W0 = R0
     f_struct, aux_struct = jax.eval_shape(fn, z0, W0)
     state0 = solver.init(fn, z0, W0, _OPTIONS, f_struct, aux_struct, _TAGS)
@@ -161,7 +166,7 @@ def run_stage(
             return jnp.where(record, arr.at[i].set(v), arr)
 
         if settings.progress:
-            jax.debug.callback(_progress, coupling.label, record, i, cost, jnp.linalg.det(R),
+            jax.debug.callback(_progress, coupling.label, record, i, cost, mean_det(es, R),
                                jnp.where(first, 0.0, jnp.linalg.norm(theta - prev)), failed)
         n_acc = c["n_acc"] + record
         k = c["k"] + 1
@@ -177,7 +182,7 @@ def run_stage(
             R=jnp.where(accept, R, c["R"]), k=k, n_acc=n_acc,
             done=failed | converged | nonfinite | out_of_steps, status=status,
             theta=put(c["theta"], theta), cost=put(c["cost"], cost),
-            det_R=put(c["det_R"], jnp.linalg.det(R)),
+            det_R=put(c["det_R"], mean_det(es, R)),
             step_norm=put(c["step_norm"], jnp.where(first, 0.0, jnp.linalg.norm(theta - prev))),
             div_m=jnp.where(failed, div_m, c["div_m"]),
             div_s=jnp.where(failed, jnp.stack([d.sample for d in divs]), c["div_s"]),

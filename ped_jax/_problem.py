@@ -15,7 +15,7 @@ from ._coupling import Coupling
 from ._integrate import METHODS, Divergence, integrate
 from ._maneuver import Maneuver
 from ._model import Model
-from ._types import Array, Float
+from ._types import Array, Float, Int
 
 
 class ManeuverData(eqx.Module):
@@ -29,6 +29,21 @@ class ManeuverData(eqx.Module):
     t0: Float[Array, ""]
     limits: Float[Array, " nx"]
     runaway: Float[Array, " nx"]
+    # Per-maneuver parameters: value = theta[idx] where idx >= 0, else the base value.
+    x0_idx: Int[Array, " nx"]
+    out_bias: Float[Array, " ny"]
+    out_bias_idx: Int[Array, " ny"]
+    state_bias: Float[Array, " nx"]
+    state_bias_idx: Int[Array, " nx"]
+
+    def pick(self, theta):
+        """(x0, output bias, state-equation bias) for the free-parameter vector theta."""
+        t = jnp.concatenate([theta, jnp.zeros(1)])
+
+        def at(base, idx):
+            return jnp.where(idx >= 0, t[jnp.maximum(idx, 0)], base)
+
+        return at(self.x0, self.x0_idx), at(self.out_bias, self.out_bias_idx), at(self.state_bias, self.state_bias_idx)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,14 +53,17 @@ class Structure:
     model: Model = dataclasses.field(compare=False, hash=False, repr=False)
     model_id: int
     free: tuple[str, ...]
+    """Free model parameters; theta holds them, then ``n_extra`` per-maneuver ones."""
     fixed: tuple[str, ...]
     kinds: tuple[int, ...]
     method: str
     covariance: str
+    n_extra: int = 0
+    R_per_maneuver: bool = False
 
     @property
     def n_free(self) -> int:
-        return len(self.free)
+        return len(self.free) + self.n_extra
 
 
 # -- parameter transform: bounded parameters live on an unbounded scale ---------
@@ -84,12 +102,20 @@ class Transform(eqx.Module):
         return jnp.stack(out) if out else jnp.zeros((0,))
 
 
-def make_transform(model: Model, free: Sequence[str], start: np.ndarray):
-    """The Transform and the solver's start z0 for start values ``start``."""
-    kinds = transform_kinds(model, free)
-    lo = np.array([model.parameters[n].bounds[0] for n in free], dtype=np.float64)
-    hi = np.array([model.parameters[n].bounds[1] for n in free], dtype=np.float64)
+def make_transform(model: Model, free: Sequence[str], start: np.ndarray, extra_scale=()):
+    """The Transform and the solver's start z0 for start values ``start``.
+
+    ``extra_scale`` gives the scales of unbounded per-maneuver parameters that
+    follow the model parameters in ``start``.
+    """
+    n_extra = len(extra_scale)
+    kinds = transform_kinds(model, free) + (_FREE,) * n_extra
+    free = tuple(free) + tuple(f"#{k}" for k in range(n_extra))
+    lo = np.array([model.parameters[n].bounds[0] if n in model.parameters else -np.inf for n in free])
+    hi = np.array([model.parameters[n].bounds[1] if n in model.parameters else np.inf for n in free])
     scale = np.where(np.abs(start) > 0, np.abs(start), 1.0)
+    if n_extra:
+        scale[-n_extra:] = np.maximum(np.abs(start[-n_extra:]), np.asarray(extra_scale))
     z0 = np.empty_like(start)
     for i, k in enumerate(kinds):
         if not lo[i] < start[i] < hi[i]:
@@ -168,9 +194,12 @@ def prepare(
         limits = np.array([model.state_limits.get(s, np.inf) for s in model.states])
         U = np.stack([m.inputs[c] for c in model.inputs], axis=1) if model.inputs else np.zeros((n, 0))
         Z = np.stack([m.outputs.get(c, np.zeros(n)) for c in model.outputs], axis=1)
+        ny = len(model.outputs)
         out.append(ManeuverData(
             jnp.asarray(U), jnp.asarray(Z), jnp.asarray(Y), jnp.asarray(x0),
             jnp.asarray(m.dt), jnp.asarray(m.time[0]), jnp.asarray(limits), jnp.asarray(runaway),
+            x0_idx=jnp.full(nx, -1), out_bias=jnp.zeros(ny), out_bias_idx=jnp.full(ny, -1),
+            state_bias=jnp.zeros(nx), state_bias_idx=jnp.full(nx, -1),
         ))
     return out
 
@@ -189,15 +218,21 @@ def check_coupling(model: Model, maneuvers: Sequence[Maneuver], coupling: Coupli
 
 
 # -- simulation and residuals ------------------------------------------------------
-def simulate_data(model: Model, coupling: Coupling, method: str, d: ManeuverData, p, freeze=True):
-    """States, model outputs and divergence of one maneuver."""
+def simulate_data(model: Model, coupling: Coupling, method: str, d: ManeuverData, p, freeze=True,
+                  theta=None):
+    """States, model outputs and divergence of one maneuver.
+
+    ``theta`` (the free-parameter vector) supplies the maneuver's free initial
+    states and biases, where it has any.
+    """
     masks = None if coupling.is_coupled else coupling.masks
+    x0, out_bias, state_bias = d.pick(jnp.zeros(0) if theta is None else theta)
 
     def f(x, y, u):
-        return model.derivative(x, y, u, p, masks)
+        return model.derivative(x, y, u, p, masks) + state_bias
 
-    X, div = integrate(f, d.x0, d.U, d.Y, d.h, d.limits, d.runaway, method, freeze)
-    Yhat = jax.vmap(lambda x, u: jnp.asarray(model.output_fn(x, u, p)))(X, d.U)
+    X, div = integrate(f, x0, d.U, d.Y, d.h, d.limits, d.runaway, method, freeze)
+    Yhat = jax.vmap(lambda x, u: jnp.asarray(model.output_fn(x, u, p)))(X, d.U) + out_bias[None, :]
     finite = jnp.all(jnp.isfinite(Yhat), axis=1)
     bad_out = ~jnp.all(finite)
     first_bad = jnp.argmin(finite)
@@ -214,33 +249,40 @@ def residuals(struct: Structure, coupling: Coupling, theta, fixed_values, data):
     p = param_dict(struct, theta, fixed_values)
     es, divs = [], []
     for d in data:
-        _, Yhat, div = simulate_data(struct.model, coupling, struct.method, d, p)
+        _, Yhat, div = simulate_data(struct.model, coupling, struct.method, d, p, theta=theta)
         es.append(d.Z - Yhat)
         divs.append(div)
     return es, divs
 
 
 def noise_covariance(struct: Structure, es, floor):
-    """R = (1/N) sum e e^T over all maneuvers (diagonal unless 'full'), floored."""
-    E = jnp.concatenate(es)
-    R = E.T @ E / E.shape[0]
-    if struct.covariance == "diagonal":
-        R = jnp.diag(jnp.maximum(jnp.diag(R), floor))
-    else:
-        R = R + jnp.diag(jnp.maximum(floor - jnp.diag(R), 0.0))
-    return R
+    """R = (1/N) sum e e^T, common or per maneuver, diagonal unless 'full', floored.
+
+    Returns one R per maneuver, stacked (M, ny, ny); a common R is repeated.
+    """
+
+    def cov(E):
+        R = E.T @ E / E.shape[0]
+        if struct.covariance == "diagonal":
+            return jnp.diag(jnp.maximum(jnp.diag(R), floor))
+        return R + jnp.diag(jnp.maximum(floor - jnp.diag(R), 0.0))
+
+    if struct.R_per_maneuver:
+        return jnp.stack([cov(e) for e in es])
+    return jnp.broadcast_to(cov(jnp.concatenate(es)), (len(es),) + (floor.shape[0],) * 2)
 
 
 def weighting(struct: Structure, R):
-    """W with W^T W = R^-1: residuals are weighted as e @ W.T."""
+    """W with W^T W = R^-1 for each maneuver: residuals are weighted as e @ W.T."""
     if struct.covariance == "diagonal":
-        return jnp.diag(1.0 / jnp.sqrt(jnp.diag(R)))
+        return jax.vmap(lambda r: jnp.diag(1.0 / jnp.sqrt(jnp.diag(r))))(R)
     L = jnp.linalg.cholesky(R)
-    return jax.scipy.linalg.solve_triangular(L, jnp.eye(R.shape[0]), lower=True)
+    eye = jnp.eye(R.shape[-1])
+    return jax.vmap(lambda l: jax.scipy.linalg.solve_triangular(l, eye, lower=True))(L)
 
 
 def weighted(es, W):
-    return jnp.concatenate([(e @ W.T).ravel() for e in es])
+    return jnp.concatenate([(e @ W[m].T).ravel() for m, e in enumerate(es)])
 
 
 def check_method(method: str) -> str:

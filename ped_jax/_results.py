@@ -80,9 +80,14 @@ class StageRecord:
 class EstimationResult:
     """The outcome of :func:`ped_jax.estimate`.
 
-    ``params`` holds every parameter (free ones estimated, fixed ones as given);
-    ``std`` and ``rel_std_pct`` the Cramér-Rao standard deviations of the free
-    ones; ``correlation`` their correlation matrix in the order of ``free``.
+    ``params`` holds every model parameter (free ones estimated, fixed ones as
+    given); ``std`` and ``rel_std_pct`` the Cramér-Rao standard deviations of the
+    free ones.  Per-maneuver initial states and biases are kept apart, in
+    ``maneuver_params[maneuver][name]`` and ``maneuver_std[maneuver][name]``.
+    ``correlation`` covers every free parameter, in the order of
+    ``correlation_names`` (the model's, then the qualified per-maneuver ones).
+    ``R`` is (n_outputs, n_outputs), or (n_maneuvers, n_outputs, n_outputs) when
+    estimated per maneuver.
     """
 
     model: str
@@ -92,6 +97,9 @@ class EstimationResult:
     start: dict[str, float]
     std: dict[str, float]
     rel_std_pct: dict[str, float]
+    maneuver_free: tuple[str, ...]
+    maneuver_params: dict[str, dict[str, float]]
+    maneuver_std: dict[str, dict[str, float]]
     correlation: np.ndarray
     information: np.ndarray
     R: np.ndarray
@@ -118,7 +126,12 @@ class EstimationResult:
 
     @property
     def det_R(self) -> float:
-        return float(np.linalg.det(self.R)) if np.all(np.isfinite(self.R)) else math.nan
+        """det R (per maneuver: the product of the det R_m)."""
+        return float(np.prod(np.linalg.det(self.R))) if np.all(np.isfinite(self.R)) else math.nan
+
+    @property
+    def correlation_names(self) -> tuple[str, ...]:
+        return self.free + self.maneuver_free
 
     @property
     def estimates(self) -> dict[str, float]:
@@ -128,12 +141,12 @@ class EstimationResult:
     @property
     def high_correlations(self) -> list[tuple[str, str, float]]:
         """Pairs of free parameters with |correlation| above 0.9."""
-        out = []
-        for i in range(len(self.free)):
-            for j in range(i + 1, len(self.free)):
+        names, out = self.correlation_names, []
+        for i in range(len(names)):
+            for j in range(i + 1, len(names)):
                 rho = float(self.correlation[i, j])
                 if abs(rho) > CORRELATION_FLAG:
-                    out.append((self.free[i], self.free[j], rho))
+                    out.append((names[i], names[j], rho))
         return out
 
     # -- reporting -----------------------------------------------------------------
@@ -162,9 +175,18 @@ class EstimationResult:
                 f"{self.std[n]:>11.4g}  {self.rel_std_pct[n]:>8.3g}"
             )
         if self.fixed:
-            lines.append(f"fixed: " + ", ".join(f"{n} = {self.params[n]:.6g}" for n in self.fixed))
-        lines += ["", "output noise std (sqrt diag R): " + ", ".join(
-            f"{o} {math.sqrt(max(self.R[k, k], 0.0)):.4g}" for k, o in enumerate(self.outputs))]
+            lines.append("fixed: " + ", ".join(f"{n} = {self.params[n]:.6g}" for n in self.fixed))
+        if any(self.maneuver_params.values()):
+            lines += ["", f"{'maneuver':<14}{'parameter':<18}{'value':>13}  {'CR std':>11}", "-" * 58]
+            for m, vals in self.maneuver_params.items():
+                for n, v in vals.items():
+                    sd = self.maneuver_std.get(m, {}).get(n)
+                    lines.append(f"{m:<14}{n:<18}{v:>13.6g}  " + (f"{sd:>11.4g}" if sd is not None else f"{'fixed':>11}"))
+        Rs = self.R if self.R.ndim == 3 else self.R[None]
+        for k, Rm in enumerate(Rs):
+            label = "" if self.R.ndim == 2 else f" [{self.maneuvers[k]}]"
+            lines += [("" if k else "\n") + f"output noise std (sqrt diag R){label}: " + ", ".join(
+                f"{o} {math.sqrt(max(Rm[i, i], 0.0)):.4g}" for i, o in enumerate(self.outputs))]
         hc = self.high_correlations
         lines.append(
             "correlations above 0.9: " + (", ".join(f"{a}/{b} {r:+.3f}" for a, b, r in hc) if hc else "none")
@@ -180,7 +202,8 @@ class EstimationResult:
             "format": "ped_jax.EstimationResult/1",
             "model": self.model, "free": list(self.free), "fixed": list(self.fixed),
             "params": self.params, "start": self.start, "std": self.std,
-            "rel_std_pct": self.rel_std_pct,
+            "rel_std_pct": self.rel_std_pct, "maneuver_free": list(self.maneuver_free),
+            "maneuver_params": self.maneuver_params, "maneuver_std": self.maneuver_std,
             "correlation": self.correlation.tolist(), "information": self.information.tolist(),
             "R": self.R.tolist(), "outputs": list(self.outputs), "maneuvers": list(self.maneuvers),
             "residuals": [r.tolist() for r in self.residuals],
@@ -216,12 +239,15 @@ class EstimationResult:
         arr = lambda v: np.array(v, dtype=np.float64)  # noqa: E731  (None -> nan)
         fl = lambda m: {k: (math.nan if v is None else float(v)) for k, v in m.items()}  # noqa: E731
         h = d["history"]
+        n_all = len(d["free"]) + len(d["maneuver_free"])
         return cls(
             model=d["model"], free=tuple(d["free"]), fixed=tuple(d["fixed"]),
             params=fl(d["params"]), start=fl(d["start"]), std=fl(d["std"]),
-            rel_std_pct=fl(d["rel_std_pct"]),
-            correlation=arr(d["correlation"]).reshape(len(d["free"]), len(d["free"])),
-            information=arr(d["information"]).reshape(len(d["free"]), len(d["free"])),
+            rel_std_pct=fl(d["rel_std_pct"]), maneuver_free=tuple(d["maneuver_free"]),
+            maneuver_params={m: fl(v) for m, v in d["maneuver_params"].items()},
+            maneuver_std={m: fl(v) for m, v in d["maneuver_std"].items()},
+            correlation=arr(d["correlation"]).reshape((n_all, n_all)),
+            information=arr(d["information"]).reshape((n_all, n_all)),
             R=arr(d["R"]), outputs=tuple(d["outputs"]), maneuvers=tuple(d["maneuvers"]),
             residuals=tuple(arr(r) for r in d["residuals"]),
             model_outputs=tuple(arr(y) for y in d["model_outputs"]),
