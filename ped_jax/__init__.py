@@ -16,6 +16,7 @@ from ._maneuver import Maneuver
 from ._model import LinearModel, Model, Parameter
 from ._results import EstimationResult, History, StageRecord, Status
 from ._simulate import Simulation, simulate
+from . import examples
 
 __all__ = [
     "Coupling",

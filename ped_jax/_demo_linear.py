@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from ._estimate import estimate
-from ._examples import UNSTABLE_TRUTH, unstable_linear_maneuver, unstable_linear_model
+from .examples import UNSTABLE_TRUTH, unstable_linear_maneuver, unstable_linear_model
 
 START_OFFSETS_PCT = {"Za": 60.0, "Zeta": 50.0, "Ma": 70.0, "Mq": 100.0, "Meta": 125.0}
 NOISE = {"alpha": 2e-4, "q": 5e-4, "theta": 1e-4}

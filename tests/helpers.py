@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 import ped_jax as pj
-from ped_jax import _examples as examples
+from ped_jax import examples
 
 # -- the paper's 4x4 example (section "Equation Decoupling Technique") -------------
 PAPER_F = np.array([
