@@ -33,3 +33,8 @@ __all__ = [
     "estimate_batch",
     "simulate",
 ]
+
+# Loaders (ped_jax.plot and ped_jax.models.hfb320 are imported on demand).
+from ._io import from_arrays, from_dataframe, load_ascii, load_csv, load_npz, save_csv, save_npz  # noqa: E402
+
+__all__ += ["from_arrays", "from_dataframe", "load_ascii", "load_csv", "load_npz", "save_csv", "save_npz"]

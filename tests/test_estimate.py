@@ -222,3 +222,15 @@ def test_simulate_overflow_is_reported_not_raised():
         sim = pj.simulate(model, man)
     assert sim.diverged and np.all(np.isfinite(sim.states))
     assert np.abs(sim.states).max() <= 1e30
+
+
+def test_state_limit_is_reported(stable):
+    model0, man = stable
+    model = pj.LinearModel(model0.states, model0.inputs, model0.outputs, dict(H.STABLE_TRUTH),
+                           F=[["Za", 1.0], ["Ma", "Mq"]], G=[["Zde"], ["Mde"]], state_limits={"q": 0.01})
+    sim = pj.simulate(model, man)
+    assert sim.diverged and sim.divergence["state"] == "q"
+    k = sim.divergence["sample"]
+    assert abs(sim.state("q")[k]) > 0.01 and np.all(np.abs(sim.state("q")[:k]) <= 0.01)
+    r = pj.estimate(model, man, schedule=[("coupled", 5)])
+    assert r.status is pj.Status.DIVERGED and "state 'q'" in r.message
