@@ -372,9 +372,9 @@ def _to_result(setup: _Setup, out: dict, data) -> EstimationResult:
     )
 
     Mfi, cov = out["information"], out["cov"]
-    status, message = _final_status(setup, out, records, final, divergence, Mfi)
-    std = np.sqrt(np.maximum(np.diag(cov), 0.0)) if final >= 0 else np.full(nf, np.nan)
     singular = _singular(free, Mfi) if final >= 0 else []
+    status, message = _final_status(records, final, singular)
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0)) if final >= 0 else np.full(nf, np.nan)
     if singular:  # CR bounds of the identifiable parameters only
         keep = np.flatnonzero(~np.isin(np.array(free), singular))
         cov = np.full((nf, nf), np.nan)
@@ -434,12 +434,9 @@ def _singular(free, M) -> list[str]:
     return sorted(set(zero) | involved, key=free.index)
 
 
-def _final_status(setup, out, records, final, divergence, Mfi):
+def _final_status(records, final, singular):
     if final < 0:
         return Status.DIVERGED, f"{records[0].message}; no estimation was possible"
-    singular = _singular(setup.struct.free, Mfi)
     if singular:
         return Status.SINGULAR, f"{Status.SINGULAR.message}: {', '.join(singular)}"
-    last = records[final]
-    status = Status(last.status)
-    return status, last.message
+    return Status(records[final].status), records[final].message

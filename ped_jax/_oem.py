@@ -108,10 +108,10 @@ def run_stage(
         es, _ = errors(z)
         return weighted(es, W), None
 
-    R0 = jnp.broadcast_to(jnp.eye(len(struct.model.outputs)), (M,) + (len(struct.model.outputs),) * 2)
-    W0 = R0
-    f_struct, aux_struct = jax.eval_shape(fn, z0, W0)
-    state0 = solver.init(fn, z0, W0, _OPTIONS, f_struct, aux_struct, _TAGS)
+    ny = len(struct.model.outputs)
+    R0 = jnp.broadcast_to(jnp.eye(ny), (M, ny, ny))
+    f_struct, aux_struct = jax.eval_shape(fn, z0, R0)
+    state0 = solver.init(fn, z0, R0, _OPTIONS, f_struct, aux_struct, _TAGS)
     dyn0, static = eqx.partition(state0, eqx.is_array)
     e_struct = jax.eval_shape(lambda z: errors(z)[0], z0)
 
@@ -150,9 +150,11 @@ def run_stage(
         failed = stop | (accepted & diverged)
         accept = accepted & ~failed
 
-        theta = struct_theta(y_eval)
+        theta = tr.theta(struct.kinds, y_eval)
         i = c["n_acc"]
         prev = c["theta"][jnp.maximum(i - 1, 0)]
+        step_norm = jnp.where(first, 0.0, jnp.linalg.norm(theta - prev))
+        det_R = mean_det(es, R)
         dtheta = jnp.max(jnp.abs(theta - prev) / jnp.maximum(jnp.abs(theta), 1e-300)) if nf else 0.0
         converged = accept & ~first & (
             (dtheta <= settings.rtol)
@@ -166,8 +168,7 @@ def run_stage(
             return jnp.where(record, arr.at[i].set(v), arr)
 
         if settings.progress:
-            jax.debug.callback(_progress, coupling.label, record, i, cost, mean_det(es, R),
-                               jnp.where(first, 0.0, jnp.linalg.norm(theta - prev)), failed)
+            jax.debug.callback(_progress, coupling.label, record, i, cost, det_R, step_norm, failed)
         n_acc = c["n_acc"] + record
         k = c["k"] + 1
         out_of_steps = (n_acc >= k_rows) | (k >= k_rows + (0 if is_gn else settings.max_rejections))
@@ -182,15 +183,11 @@ def run_stage(
             R=jnp.where(accept, R, c["R"]), k=k, n_acc=n_acc,
             done=failed | converged | nonfinite | out_of_steps, status=status,
             theta=put(c["theta"], theta), cost=put(c["cost"], cost),
-            det_R=put(c["det_R"], mean_det(es, R)),
-            step_norm=put(c["step_norm"], jnp.where(first, 0.0, jnp.linalg.norm(theta - prev))),
+            det_R=put(c["det_R"], det_R), step_norm=put(c["step_norm"], step_norm),
             div_m=jnp.where(failed, div_m, c["div_m"]),
             div_s=jnp.where(failed, jnp.stack([d.sample for d in divs]), c["div_s"]),
             div_x=jnp.where(failed, jnp.stack([d.state for d in divs]), c["div_x"]),
         )
-
-    def struct_theta(z):
-        return tr.theta(struct.kinds, z)
 
     c = jax.lax.while_loop(lambda c: ~c["done"], body, carry0)
     return StageOut(
