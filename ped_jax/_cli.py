@@ -1,0 +1,388 @@
+"""``python -m ped_jax estimate CONFIG.toml``: an estimation described by a TOML file.
+
+The configuration (all sections but ``[model]`` and ``[data]`` optional)::
+
+    [model]
+    function = "ped_jax.models.hfb320:model"  # "module:function", or "file.py:function"
+    options = {}                              # keyword arguments for the function
+
+    [[data]]                     # one [[data]] table per maneuver ([data] for one)
+    file = "${PED_JAX_HFB320}"   # ${VAR} and ${VAR:-default} are expanded
+    loader = "ascii"             # "csv", "ascii" or "npz" (default: from the extension)
+    time = "t"
+    inputs = ["delta_e", "F_e"]
+    outputs = ["V", "alpha", "theta", "q", "qdot", "a_x", "a_z"]
+    columns = { t = 1, delta_e = 2 }   # channel -> 1-based column number or header name
+    units = { t = "s", alpha = "rad" }
+    t_start = 0.0                # optional time slice [s]
+    t_end = 60.0
+    name = "hfb320_1_10"
+    initial_state = { V = 106.023 }     # optional known initial states
+    scale = { alpha = 0.0174533 }       # optional factors applied on loading
+    # csv: delimiter = ",";  ascii: skip_rows = 0;  all: time_tolerance = 1e-3
+
+    [parameters]                 # start values, free/fixed, bounds (default: the model's)
+    CD0 = 0.1                                   # a start value
+    Cmq = { start = -25.0, bounds = [-100.0, 0.0] }
+    CmV = { fixed = true }                      # held at its (start) value
+
+    [estimation]                 # any keyword of ped_jax.estimate
+    schedule = [["decoupled", 4], ["coupled", 20]]  # or "coupled"; [coupling, iterations]
+    method = "gauss-newton"      # or "levenberg-marquardt"
+    covariance = "diagonal"      # R options: "diagonal" / "full"; R_per_maneuver = false
+    max_iterations = 20
+
+    [output]
+    dir = "results"              # relative to the working directory (--out overrides)
+    plots = true
+    compare_start = true         # overlay the start-value simulation in compare_*.png
+    reference = { CD0 = 0.12 }   # optional reference values for the convergence plot
+
+Paths of data files and model files are relative to the configuration file.
+It writes ``result.json``, ``summary.txt`` and the PNG plots into the output
+folder.  Exit status: 0 converged, 1 estimated but not converged (files still
+written), 2 a broken configuration or unreadable data (a message naming the key
+on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib
+import importlib.util
+import inspect
+import logging
+import math
+import os
+import re
+import sys
+import tomllib
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+
+from . import _io
+from ._estimate import estimate
+from ._maneuver import Maneuver
+from ._model import Model, Parameter
+
+logger = logging.getLogger("ped_jax")
+
+EXIT_OK, EXIT_NOT_CONVERGED, EXIT_CONFIG = 0, 1, 2
+SECTIONS = {"model", "data", "parameters", "estimation", "output"}
+LOADERS = ("csv", "ascii", "npz")
+_DATA_KEYS = {
+    "file": str, "loader": str, "time": (str, int), "inputs": list, "outputs": list,
+    "columns": dict, "units": dict, "t_start": (int, float), "t_end": (int, float),
+    "name": str, "initial_state": dict, "scale": dict, "delimiter": str, "skip_rows": int,
+    "time_tolerance": (int, float), "comment": str,
+}
+_LOADER_ONLY = {"delimiter": ("csv",), "skip_rows": ("ascii",), "comment": ("csv", "ascii")}
+_OUTPUT_KEYS = {"dir": str, "plots": bool, "compare_start": bool, "reference": dict}
+_ENV = re.compile(r"\$\{(?P<name>[A-Za-z_][A-Za-z0-9_]*)(?::-(?P<default>[^}]*))?\}")
+
+
+class ConfigError(ValueError):
+    """A configuration problem; the message starts with the offending key."""
+
+
+# -- small helpers ------------------------------------------------------------------------
+def _type_name(types) -> str:
+    types = types if isinstance(types, tuple) else (types,)
+    names = {bool: "true/false", str: "a string", int: "an integer", float: "a number",
+             list: "an array", dict: "a table"}
+    return " or ".join(dict.fromkeys(names.get(t, t.__name__) for t in types))
+
+
+def _check_type(key: str, value, types):
+    types_t = types if isinstance(types, tuple) else (types,)
+    if isinstance(value, bool) and bool not in types_t:
+        raise ConfigError(f"{key}: expected {_type_name(types)}, got {value!r}")
+    if not isinstance(value, types_t):
+        raise ConfigError(f"{key}: expected {_type_name(types)}, got {value!r}")
+    return value
+
+
+def _unknown(key: str, table: Mapping, allowed) -> None:
+    extra = [k for k in table if k not in allowed]
+    if extra:
+        raise ConfigError(f"{key}.{extra[0]}: unknown key; allowed keys are {sorted(allowed)}")
+
+
+def _expand(key: str, text: str) -> str:
+    def sub(m):
+        val = os.environ.get(m.group("name"))
+        if val:
+            return val
+        if m.group("default") is not None:
+            return m.group("default")
+        raise ConfigError(f"{key}: environment variable {m.group('name')} is not set "
+                          f"(in {text!r}; ${{NAME:-default}} gives a default)")
+
+    return os.path.expanduser(_ENV.sub(sub, text))
+
+
+def _path(key: str, text: str, base: Path) -> Path:
+    p = Path(_expand(key, text))
+    return p if p.is_absolute() else base / p
+
+
+# -- the model ------------------------------------------------------------------------------
+def _load_function(key: str, spec: str, base: Path):
+    if ":" not in spec:
+        raise ConfigError(f"{key}: expected 'module:function' or 'file.py:function', got {spec!r}")
+    mod_name, _, fn_name = spec.rpartition(":")
+    mod_name, fn_name = mod_name.strip(), fn_name.strip()
+    if not mod_name or not fn_name:
+        raise ConfigError(f"{key}: expected 'module:function' or 'file.py:function', got {spec!r}")
+    candidate = _path(key, mod_name, base)
+    is_file = mod_name.endswith(".py") or "/" in mod_name or os.sep in mod_name
+    if not is_file and not candidate.with_suffix(".py").exists():
+        try:
+            module = importlib.import_module(mod_name)
+        except ImportError as err:
+            raise ConfigError(f"{key}: cannot import module {mod_name!r}: {err}") from None
+    else:
+        path = candidate if candidate.suffix == ".py" else candidate.with_suffix(".py")
+        if not path.is_file():
+            raise ConfigError(f"{key}: model file {str(path)!r} not found")
+        name = f"ped_jax_config_model_{abs(hash(str(path.resolve())))}"
+        spec_ = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec_)
+        sys.modules[name] = module
+        try:
+            spec_.loader.exec_module(module)
+        except Exception as err:  # noqa: BLE001  (user code: report, do not crash)
+            sys.modules.pop(name, None)
+            raise ConfigError(f"{key}: importing {str(path)!r} failed: {type(err).__name__}: {err}") from None
+    fn = getattr(module, fn_name, None)
+    if not callable(fn):
+        raise ConfigError(f"{key}: module {mod_name!r} has no function {fn_name!r}")
+    return fn
+
+
+def _model(cfg: Mapping, base: Path) -> Model:
+    table = _check_type("model", cfg.get("model"), dict) if "model" in cfg else None
+    if table is None:
+        raise ConfigError("model: missing section [model] with function = 'module:function'")
+    _unknown("model", table, {"function", "options"})
+    if "function" not in table:
+        raise ConfigError("model.function: missing; expected 'module:function' returning a ped_jax.Model")
+    spec = _check_type("model.function", table["function"], str)
+    options = _check_type("model.options", table.get("options", {}), dict)
+    fn = _load_function("model.function", spec, base)
+    try:
+        model = fn(**options)
+    except TypeError as err:
+        raise ConfigError(f"model.options: {spec} does not accept these options: {err}") from None
+    except ValueError as err:
+        raise ConfigError(f"model.function: {spec} failed: {err}") from None
+    if not isinstance(model, Model):
+        raise ConfigError(f"model.function: {spec} returned {type(model).__name__}, not a ped_jax.Model")
+    return model
+
+
+def _with_parameters(model: Model, table: Mapping) -> Model:
+    """A copy of ``model`` with start values, free/fixed flags and bounds from ``table``."""
+    params = dict(model.parameters)
+    for name, spec in table.items():
+        key = f"parameters.{name}"
+        if name not in params:
+            raise ConfigError(f"{key}: not a parameter of model {model.name!r}; parameters are {list(params)}")
+        old = params[name]
+        value, free, bounds = old.value, old.free, old.bounds
+        if isinstance(spec, dict):
+            _unknown(key, spec, {"start", "fixed", "bounds"})
+            if "start" in spec:
+                value = float(_check_type(f"{key}.start", spec["start"], (int, float)))
+            if "fixed" in spec:
+                free = not _check_type(f"{key}.fixed", spec["fixed"], bool)
+            if "bounds" in spec:
+                b = _check_type(f"{key}.bounds", spec["bounds"], list)
+                if len(b) != 2:
+                    raise ConfigError(f"{key}.bounds: expected [lower, upper], got {b!r}")
+                lo, hi = (_bound(f"{key}.bounds", v, d) for v, d in zip(b, (-math.inf, math.inf)))
+                bounds = (lo, hi)
+        else:
+            value = float(_check_type(key, spec, (int, float)))
+        try:
+            params[name] = Parameter(value, free, bounds)
+        except ValueError as err:
+            raise ConfigError(f"{key}: {err}") from None
+    new = copy.copy(model)
+    object.__setattr__(new, "parameters", params)  # Model is frozen; only this field changes
+    return new
+
+
+def _bound(key: str, v, default: float) -> float:
+    if isinstance(v, str) and v.strip().lower() in ("inf", "+inf", "-inf", "none", ""):
+        return default
+    return float(_check_type(key, v, (int, float)))
+
+
+# -- the data -------------------------------------------------------------------------------
+def _data_tables(cfg: Mapping) -> list[tuple[str, dict]]:
+    if "data" not in cfg:
+        raise ConfigError("data: missing section [data] (or [[data]] per maneuver) naming the file and channels")
+    data = cfg["data"]
+    if isinstance(data, dict):
+        return [("data", data)]
+    if isinstance(data, list) and data and all(isinstance(d, dict) for d in data):
+        return [(f"data[{k}]", d) for k, d in enumerate(data)]
+    raise ConfigError("data: expected a table [data] or an array of tables [[data]]")
+
+
+def _maneuver(key: str, table: dict, base: Path) -> Maneuver:
+    _unknown(key, table, _DATA_KEYS)
+    for k, types in _DATA_KEYS.items():
+        if k in table:
+            _check_type(f"{key}.{k}", table[k], types)
+    for k in ("file", "inputs", "outputs"):
+        if k not in table:
+            raise ConfigError(f"{key}.{k}: missing")
+    path = _path(f"{key}.file", table["file"], base)
+    loader = table.get("loader")
+    if loader is None:
+        loader = {".csv": "csv", ".npz": "npz"}.get(path.suffix.lower(), "ascii")
+    if loader not in LOADERS:
+        raise ConfigError(f"{key}.loader: {loader!r} is not one of {list(LOADERS)}")
+    for k, allowed in _LOADER_ONLY.items():
+        if k in table and loader not in allowed:
+            raise ConfigError(f"{key}.{k}: only for the {' / '.join(allowed)} loader, not {loader!r}")
+    if not path.is_file():
+        raise ConfigError(f"{key}.file: {str(path)!r} not found")
+    for k in ("inputs", "outputs"):
+        if not all(isinstance(c, str) for c in table[k]):
+            raise ConfigError(f"{key}.{k}: expected an array of channel names, got {table[k]!r}")
+    common = {k: table[k] for k in ("units", "t_start", "t_end", "name", "initial_state", "scale",
+                                    "time_tolerance") if k in table}
+    try:
+        if loader == "csv":
+            m = _io.load_csv(path, table["inputs"], table["outputs"], time=table.get("time", "t"),
+                             columns=table.get("columns"),
+                             **{k: table[k] for k in ("delimiter", "comment") if k in table}, **common)
+        elif loader == "ascii":
+            if "columns" not in table:
+                raise ConfigError(f"{key}.columns: missing; the ascii loader needs channel -> 1-based column")
+            m = _io.load_ascii(path, table["columns"], table["inputs"], table["outputs"],
+                               time=table.get("time", "t"),
+                               **{k: table[k] for k in ("skip_rows", "comment") if k in table}, **common)
+        else:
+            m = _io.load_npz(path, table["inputs"], table["outputs"], time=table.get("time", "time"),
+                             columns=table.get("columns"), **common)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError, FileNotFoundError) as err:
+        raise ConfigError(f"{key}: {err}") from None
+    return m
+
+
+# -- estimation options ---------------------------------------------------------------------
+def _estimation(cfg: Mapping) -> dict:
+    table = _check_type("estimation", cfg.get("estimation", {}), dict)
+    sig = inspect.signature(estimate)
+    allowed = [n for n in sig.parameters if n not in ("model", "maneuvers", "start", "fixed")]
+    _unknown("estimation", table, allowed)
+    opts = dict(table)
+    if "schedule" in opts:
+        sched = opts["schedule"]
+        if isinstance(sched, list):
+            for k, stage in enumerate(sched):
+                if not (isinstance(stage, list) and len(stage) == 2):
+                    raise ConfigError(f"estimation.schedule[{k}]: expected [coupling, iterations], got {stage!r}")
+            opts["schedule"] = [tuple(s) for s in sched]
+        elif not isinstance(sched, str):
+            raise ConfigError(f"estimation.schedule: expected a coupling name or [[coupling, iterations], ...], "
+                              f"got {sched!r}")
+    return opts
+
+
+# -- running ---------------------------------------------------------------------------------
+def load_config(path: str | os.PathLike) -> dict:
+    """The parsed TOML, with the top-level sections checked."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"config: file {str(path)!r} not found") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"config: cannot read {str(path)!r}: {err}") from None
+    try:
+        cfg = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"config: {str(path)!r} is not valid TOML: {err}") from None
+    _unknown("config", cfg, SECTIONS)
+    return cfg
+
+
+def prepare(path: str | os.PathLike):
+    """(model, maneuvers, estimate keyword arguments, output options) from a config file."""
+    path = Path(path)
+    cfg = load_config(path)
+    base = path.resolve().parent
+    model = _model(cfg, base)
+    params = _check_type("parameters", cfg.get("parameters", {}), dict)
+    model = _with_parameters(model, params)
+    maneuvers = []
+    for key, table in _data_tables(cfg):
+        maneuvers.append(_maneuver(key, table, base))
+        logger.info("loaded %r", maneuvers[-1])
+    opts = _estimation(cfg)
+    out = _check_type("output", cfg.get("output", {}), dict)
+    _unknown("output", out, _OUTPUT_KEYS)
+    for k, types in _OUTPUT_KEYS.items():
+        if k in out:
+            _check_type(f"output.{k}", out[k], types)
+    for n, v in out.get("reference", {}).items():
+        if n not in model.parameters:
+            raise ConfigError(f"output.reference.{n}: not a parameter of model {model.name!r}")
+        _check_type(f"output.reference.{n}", v, (int, float))
+    return model, maneuvers, opts, out
+
+
+def run_config(path: str | os.PathLike, out: str | os.PathLike | None = None) -> int:
+    """Run the estimation described by the TOML file ``path``; write the results.
+
+    ``out`` overrides ``[output] dir``.  Returns the exit status: 0 converged,
+    1 not converged (the files are still written), 2 configuration or data error
+    (reported on stderr, naming the key).
+    """
+    path = Path(path)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            model, maneuvers, opts, outcfg = prepare(path)
+        for w in caught:
+            print(f"warning: {w.message}", file=sys.stderr)
+        outdir = Path(out) if out is not None else Path(_expand("output.dir", outcfg.get("dir", f"{path.stem}_results")))
+        logger.info("model %r: %d parameters (%d free), %d maneuver(s)", model.name, len(model.parameters),
+                    sum(p.free for p in model.parameters.values()), len(maneuvers))
+        try:
+            result = estimate(model, maneuvers, **opts)
+        except (ValueError, TypeError) as err:
+            raise ConfigError(f"estimation: {err}") from None
+    except ConfigError as err:
+        print(f"ped_jax: error in {str(path)!r}: {err}", file=sys.stderr)
+        return EXIT_CONFIG
+
+    outdir.mkdir(parents=True, exist_ok=True)
+    written = [outdir / "result.json", outdir / "summary.txt"]
+    result.to_json(written[0])
+    text = result.summary()
+    written[1].write_text(text + "\n")
+    print(text)
+    if outcfg.get("plots", True):
+        from . import plot
+        from ._simulate import simulate
+
+        extra = None
+        if outcfg.get("compare_start", True):
+            start = {n: p.value for n, p in model.parameters.items()}
+            sims = simulate(model, maneuvers, params=start, coupling="coupled",
+                            integrator=opts.get("integrator", "rk4"))
+            extra = {"start values": s for s in (sims if isinstance(sims, list) else [sims])}
+            if len(maneuvers) > 1:  # one Simulation per maneuver, each under its own key
+                extra = {f"start values [{s.maneuver}]": s for s in sims}
+        written += plot.report(result, maneuvers, outdir, reference=outcfg.get("reference"), extra=extra)
+    print("\nwrote " + ", ".join(str(p) for p in written))
+    return EXIT_OK if result.converged else EXIT_NOT_CONVERGED

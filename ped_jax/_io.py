@@ -1,0 +1,635 @@
+"""Loading flight test records into :class:`ped_jax.Maneuver`.
+
+Every loader selects the ``inputs`` and ``outputs`` channels by name, takes an
+optional time slice, checks the sampling, carries unit labels, and returns a
+:class:`~ped_jax.Maneuver`.  Bad input raises ``ValueError`` naming the source
+(file), the channel and the row:
+
+* in text files (CSV, ASCII) a row is the **1-based line number of the file**,
+  counting header, comment and blank lines, as an editor shows it;
+* in arrays, NPZ files and DataFrames it is the **0-based sample index**
+  (a DataFrame also gives the index label).
+
+Column numbers in a ``columns`` map are **1-based** (column 1 is the first
+column), as in the data sheets of flight test records; a string names a header.
+
+An angle channel (a name containing alpha/alf/theta/the/beta/bet/phi, or the
+unit ``"rad"``) with a value beyond ±π raises a :class:`UserWarning`: it looks
+like degrees where the model expects radians.  Use ``scale={"alpha": math.pi / 180}``
+to convert on loading.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import re
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ._maneuver import Maneuver
+
+__all__ = ["from_arrays", "from_dataframe", "load_ascii", "load_csv", "load_npz", "save_csv", "save_npz"]
+
+ANGLE_KEYS = ("alpha", "alf", "theta", "the", "beta", "bet", "phi")
+DEGREE_UNITS = ("deg", "degree", "degrees", "°")
+_UNIT_HEADER = re.compile(r"^\s*(?P<name>.*?)\s*\[(?P<unit>[^\]]*)\]\s*$")
+_NPZ_META = "__ped_jax__"
+
+Columns = Mapping[str, "str | int"]
+
+
+# -- the common part: channels -> checked Maneuver ---------------------------------------
+def _channel_list(field: str, names) -> tuple[str, ...]:
+    if names is None:
+        return ()
+    if isinstance(names, str) or not isinstance(names, (Sequence, Mapping)):
+        raise TypeError(f"{field}: expected a list of channel names, got {names!r}")
+    names = tuple(names)
+    for n in names:
+        if not isinstance(n, str) or not n:
+            raise TypeError(f"{field}: channel names must be non-empty strings, got {n!r}")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"{field}: duplicate channels {dup}")
+    return names
+
+
+def _looks_like_angle(name: str, unit: str | None) -> bool:
+    u = (unit or "").strip().lower()
+    if u == "rad":
+        return True
+    if u:
+        return False  # another declared unit: rad/s, m/s, or degrees on purpose
+    low = name.lower()
+    return any(k in low for k in ANGLE_KEYS)
+
+
+def _build(
+    source: str,
+    time_name: str,
+    time: np.ndarray,
+    chans: Mapping[str, np.ndarray],
+    row: Callable[[int], str],
+    inputs: Sequence[str],
+    outputs: Sequence[str],
+    units: Mapping[str, str] | None,
+    t_start: float | None,
+    t_end: float | None,
+    name: str,
+    initial_state: Mapping[str, float] | None,
+    scale: Mapping[str, float] | None,
+    time_tolerance: float,
+) -> Maneuver:
+    """Check time and channels (row = a function sample index -> row text)."""
+    units = dict(units or {})
+    for k, v in units.items():
+        if not isinstance(v, str):
+            raise TypeError(f"{source}: units[{k!r}] must be a string, got {v!r}")
+    scale = dict(scale or {})
+    for k, v in scale.items():
+        if k not in chans:
+            raise ValueError(f"{source}: scale names channel {k!r}, which is not loaded; "
+                             f"channels are {list(chans)}")
+        if not (isinstance(v, (int, float)) and math.isfinite(v)):
+            raise ValueError(f"{source}: scale[{k!r}] must be a finite number, got {v!r}")
+    t = np.asarray(time, dtype=np.float64)
+    if t.ndim != 1:
+        raise ValueError(f"{source}: time channel {time_name!r} must be 1-D, got shape {t.shape}")
+    n = t.size
+    if n == 0:
+        raise ValueError(f"{source}: no data rows")
+
+    def check_finite(ch: str, v: np.ndarray, offset: int = 0) -> None:
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            k = int(bad[0])
+            raise ValueError(f"{source}: channel {ch!r}, {row(offset + k)}: non-finite value {float(v[k])}"
+                             + (f" ({bad.size} such samples)" if bad.size > 1 else ""))
+
+    check_finite(time_name, t)
+    for ch, v in chans.items():
+        if np.shape(v) != (n,):
+            raise ValueError(f"{source}: channel {ch!r} has shape {np.shape(v)}, time has ({n},)")
+
+    # time slice (inclusive), then the checks on what is kept
+    if t_start is not None and t_end is not None and float(t_end) < float(t_start):
+        raise ValueError(f"{source}: time slice t_start = {t_start} > t_end = {t_end}")
+    # slice edges match within the time-stamp tolerance (recorded 60.00002 is t = 60)
+    tol = 1e-9 + float(time_tolerance) * (float(np.median(np.abs(np.diff(t)))) if n > 1 else 0.0)
+    keep = np.ones(n, dtype=bool)
+    if t_start is not None:
+        keep &= t >= float(t_start) - tol
+    if t_end is not None:
+        keep &= t <= float(t_end) + tol
+    idx = np.flatnonzero(keep)
+    if idx.size < 2:
+        raise ValueError(
+            f"{source}: time slice [{t_start}, {t_end}] of channel {time_name!r} keeps "
+            f"{idx.size} sample(s), at least 2 are needed; the data run from t = {t.min():g} "
+            f"({row(int(t.argmin()))}) to t = {t.max():g} ({row(int(t.argmax()))})"
+        )
+    lo, hi = int(idx[0]), int(idx[-1])
+    if idx.size != hi - lo + 1:  # time goes back and forth: not one slice
+        gap = int(idx[np.flatnonzero(np.diff(idx) > 1)[0]])
+        raise ValueError(f"{source}: time channel {time_name!r} is not increasing after {row(gap)}")
+    ts = t[lo:hi + 1]
+    dt = np.diff(ts)
+    bad = np.flatnonzero(dt <= 0)
+    if bad.size:
+        k = lo + int(bad[0]) + 1
+        raise ValueError(f"{source}: time channel {time_name!r} is not strictly increasing at "
+                         f"{row(k)}: t = {float(t[k])} after t = {float(t[k - 1])}")
+    h = (ts[-1] - ts[0]) / (ts.size - 1)
+    dev = np.abs(dt - h)
+    k = int(dev.argmax())
+    if dev[k] > float(time_tolerance) * h + 1e-12:
+        raise ValueError(
+            f"{source}: time channel {time_name!r} is not uniformly sampled between {row(lo + k)} "
+            f"and {row(lo + k + 1)}: "
+            f"step {dt[k]:.9g} s (t = {ts[k]:.9g} -> {ts[k + 1]:.9g}) differs from the mean step "
+            f"{h:.9g} s by more than {time_tolerance:g} relative"
+        )
+    if dev[k] > 1e-9 * h:  # within the user's tolerance: put it on the uniform grid
+        ts = ts[0] + h * np.arange(ts.size)
+    data = {}
+    for ch, v in chans.items():
+        v = np.asarray(v, dtype=np.float64)[lo:hi + 1]
+        check_finite(ch, v, lo)
+        data[ch] = v * float(scale[ch]) if ch in scale else v
+
+    for ch, v in data.items():
+        unit = units.get(ch)
+        if _looks_like_angle(ch, unit):
+            k = int(np.abs(v).argmax())
+            if abs(v[k]) > math.pi:
+                warnings.warn(
+                    f"{source}: angle channel {ch!r} reaches {v[k]:.6g} at {row(lo + k)}, beyond ±π: "
+                    "it looks like degrees where the model expects radians "
+                    "(convert with scale={%r: math.pi / 180})" % ch,
+                    UserWarning, stacklevel=3,
+                )
+    out_units = {k: v for k, v in units.items() if k in data or k == time_name}
+    try:
+        return Maneuver(
+            ts, {c: data[c] for c in inputs}, {c: data[c] for c in outputs},
+            name=name, initial_state=initial_state, units=out_units,
+        )
+    except (TypeError, ValueError) as err:
+        raise type(err)(f"{source}: {err}") from None
+
+
+def _sample_row(k: int) -> str:
+    return f"sample {k} (0-based)"
+
+
+def _source(path) -> str:
+    return f"file {os.fspath(path)!r}"
+
+
+def _check_names(source: str, inputs, outputs, time_name: str):
+    inputs = _channel_list("inputs", inputs)
+    outputs = _channel_list("outputs", outputs)
+    clash = sorted(set(inputs) & set(outputs))
+    if clash:
+        raise ValueError(f"{source}: channels {clash} are both inputs and outputs")
+    if time_name in inputs or time_name in outputs:
+        raise ValueError(f"{source}: the time channel {time_name!r} cannot also be an input or output")
+    if not outputs and not inputs:
+        raise ValueError(f"{source}: no channels requested (inputs and outputs are empty)")
+    return inputs, outputs
+
+
+def _time_key(time, columns):
+    """(time channel name, its column spec)."""
+    if isinstance(time, bool) or not isinstance(time, (str, int, np.integer)):
+        raise TypeError(f"time: expected a channel name or a 1-based column number, got {time!r}")
+    if isinstance(time, str):
+        return time, (columns or {}).get(time, time)
+    return "t", int(time)
+
+
+# -- arrays ---------------------------------------------------------------------------------
+def from_arrays(
+    time,
+    data,
+    names: Sequence[str],
+    inputs: Sequence[str],
+    outputs: Sequence[str],
+    *,
+    units: Mapping[str, str] | None = None,
+    t_start: float | None = None,
+    t_end: float | None = None,
+    name: str = "maneuver",
+    initial_state: Mapping[str, float] | None = None,
+    scale: Mapping[str, float] | None = None,
+    time_tolerance: float = 1e-3,
+) -> Maneuver:
+    """A maneuver from an ``(N, k)`` array whose columns are named by ``names``.
+
+    Arguments:
+        time: the ``(N,)`` sample times [s], or the name of the time column in ``names``.
+        data: ``(N, k)`` array, one column per channel.
+        names: the ``k`` channel names of the columns.
+        inputs, outputs: the channels that become the maneuver's inputs / outputs.
+        units: channel -> unit label, carried into ``Maneuver.units``.
+        t_start, t_end: keep the samples with ``t_start <= t <= t_end``.
+        name: the maneuver's label.
+        initial_state: passed to :class:`~ped_jax.Maneuver`.
+        scale: channel -> factor applied on loading (e.g. ``math.pi / 180``).
+        time_tolerance: allowed deviation of a time step from the mean step, relative
+            (default 1e-3: recorders often print jittered time stamps such as
+            18.40001); within it the times are replaced by the uniform grid
+            ``t[0] + k * mean step``, beyond it the sampling is an error.
+
+    Rows in error messages are 0-based sample indices.
+    """
+    source = f"arrays {name!r}"
+    names = _channel_list("names", names)
+    arr = np.asarray(data, dtype=np.float64)
+    if arr.ndim == 1 and len(names) == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2:
+        raise ValueError(f"{source}: data must be an (N, k) array, got shape {arr.shape}")
+    if arr.shape[1] != len(names):
+        raise ValueError(f"{source}: data has {arr.shape[1]} columns but {len(names)} names were given")
+    col = {n: arr[:, j] for j, n in enumerate(names)}
+    if isinstance(time, str):
+        if time not in col:
+            raise ValueError(f"{source}: time channel {time!r} is not among the names {list(names)}")
+        time_name, t = time, col[time]
+    else:
+        time_name, t = "time", np.asarray(time, dtype=np.float64)
+        if t.shape != (arr.shape[0],):
+            raise ValueError(f"{source}: time has shape {t.shape} but data has {arr.shape[0]} rows")
+    inputs, outputs = _check_names(source, inputs, outputs, time_name)
+    missing = [c for c in inputs + outputs if c not in col]
+    if missing:
+        raise ValueError(f"{source}: channel {missing[0]!r} is not among the names {list(names)}")
+    chans = {c: col[c] for c in inputs + outputs}
+    return _build(source, time_name, t, chans, _sample_row, inputs, outputs, units, t_start, t_end,
+                  name, initial_state, scale, time_tolerance)
+
+
+def from_dataframe(
+    df,
+    inputs: Sequence[str],
+    outputs: Sequence[str],
+    time: str | None = "t",
+    *,
+    columns: Mapping[str, str] | None = None,
+    units: Mapping[str, str] | None = None,
+    t_start: float | None = None,
+    t_end: float | None = None,
+    name: str = "maneuver",
+    initial_state: Mapping[str, float] | None = None,
+    scale: Mapping[str, float] | None = None,
+    time_tolerance: float = 1e-3,
+) -> Maneuver:
+    """A maneuver from a pandas ``DataFrame`` (pandas is optional: it is not imported here).
+
+    ``time`` names the time column (``None``: the index); ``columns`` maps a
+    channel to its DataFrame column label where they differ.  Other arguments as
+    for :func:`from_arrays`.  Rows in errors: the 0-based position and the index label.
+    """
+    source = f"DataFrame {name!r}"
+    if not hasattr(df, "columns") or not hasattr(df, "index"):
+        raise TypeError(f"{source}: expected a pandas DataFrame, got {type(df).__name__}")
+    columns = dict(columns or {})
+    labels = list(df.columns)
+    time_name = "t" if time is None else str(time)
+    inputs, outputs = _check_names(source, inputs, outputs, time_name)
+
+    def get(ch: str, label) -> np.ndarray:
+        if label not in labels:
+            raise ValueError(f"{source}: channel {ch!r}: no column {label!r}; columns are {labels}")
+        try:
+            return np.asarray(df[label].to_numpy(dtype=np.float64), dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{source}: channel {ch!r} (column {label!r}) is not numeric: {err}") from None
+
+    if time is None:
+        try:
+            t = np.asarray(df.index.to_numpy(dtype=np.float64), dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{source}: the index is not numeric time: {err}") from None
+    else:
+        t = get(time_name, columns.get(time_name, time_name))
+    chans = {c: get(c, columns.get(c, c)) for c in inputs + outputs}
+    index = list(df.index)
+
+    def row(k: int) -> str:
+        return f"sample {k} (0-based, index {index[k]!r})"
+
+    return _build(source, time_name, t, chans, row, inputs, outputs, units, t_start, t_end,
+                  name, initial_state, scale, time_tolerance)
+
+
+# -- NPZ ------------------------------------------------------------------------------------
+def load_npz(
+    path: str | os.PathLike,
+    inputs: Sequence[str] | None = None,
+    outputs: Sequence[str] | None = None,
+    time: str = "time",
+    *,
+    columns: Mapping[str, str] | None = None,
+    units: Mapping[str, str] | None = None,
+    t_start: float | None = None,
+    t_end: float | None = None,
+    name: str | None = None,
+    initial_state: Mapping[str, float] | None = None,
+    scale: Mapping[str, float] | None = None,
+    time_tolerance: float = 1e-3,
+) -> Maneuver:
+    """A maneuver from an ``.npz`` file holding one 1-D array per channel.
+
+    ``columns`` maps a channel to its array key where they differ.  A file written
+    by :func:`save_npz` also carries the inputs, outputs, units, name and initial
+    state, used where the arguments are not given.  Rows in errors: 0-based samples.
+    """
+    source = _source(path)
+    try:
+        npz = np.load(os.fspath(path), allow_pickle=False)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{source}: not found") from None
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{source}: not a readable .npz file ({err})") from None
+    with npz:
+        keys = list(npz.files)
+        meta = {}
+        if _NPZ_META in keys:
+            meta = json.loads(str(npz[_NPZ_META]))
+            keys.remove(_NPZ_META)
+        inputs = meta.get("inputs", ()) if inputs is None else inputs
+        outputs = meta.get("outputs", ()) if outputs is None else outputs
+        time = meta.get("time", time) if time == "time" and "time" not in keys else time
+        units = {**meta.get("units", {}), **dict(units or {})}
+        name = meta.get("name", Path(path).stem) if name is None else name
+        if initial_state is None and meta.get("initial_state"):
+            initial_state = meta["initial_state"]
+        columns = dict(columns or {})
+        inputs, outputs = _check_names(source, inputs, outputs, time)
+
+        def get(ch: str) -> np.ndarray:
+            key = columns.get(ch, ch)
+            if key not in keys:
+                raise ValueError(f"{source}: channel {ch!r}: no array {key!r}; arrays are {keys}")
+            a = npz[key]
+            if a.ndim != 1:
+                raise ValueError(f"{source}: channel {ch!r}: array {key!r} has shape {a.shape}, expected 1-D")
+            try:
+                return a.astype(np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"{source}: channel {ch!r}: array {key!r} is not numeric") from None
+
+        t = get(time)
+        chans = {}
+        for c in inputs + outputs:
+            a = get(c)
+            if a.shape != t.shape:
+                raise ValueError(f"{source}: channel {c!r} has {a.size} samples, time {time!r} has {t.size}")
+            chans[c] = a
+    return _build(source, time, t, chans, _sample_row, inputs, outputs, units, t_start, t_end,
+                  name, initial_state, scale, time_tolerance)
+
+
+def save_npz(maneuver: Maneuver, path: str | os.PathLike, time: str = "time") -> Path:
+    """Write ``maneuver`` to an ``.npz`` that :func:`load_npz` reads back as it was."""
+    if not isinstance(maneuver, Maneuver):
+        raise TypeError(f"save_npz: expected a Maneuver, got {type(maneuver).__name__}")
+    if time in maneuver.channels:
+        raise ValueError(f"save_npz: time key {time!r} clashes with a channel name")
+    meta = {"inputs": list(maneuver.inputs), "outputs": list(maneuver.outputs), "time": time,
+            "units": dict(maneuver.units), "name": maneuver.name,
+            "initial_state": dict(maneuver.initial_state)}
+    arrays = {time: maneuver.time, **maneuver.inputs, **maneuver.outputs}
+    path = Path(path)
+    with open(path, "wb") as f:
+        np.savez(f, **arrays, **{_NPZ_META: np.array(json.dumps(meta))})
+    return path
+
+
+# -- text files -----------------------------------------------------------------------------
+def _read_lines(path, source: str) -> list[str]:
+    try:
+        with open(os.fspath(path), encoding="utf-8-sig", newline="") as f:
+            return f.read().splitlines()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{source}: not found") from None
+    except IsADirectoryError:
+        raise ValueError(f"{source}: is a directory, not a data file") from None
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{source}: not a text file ({err})") from None
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        s = text.strip()
+        if s.lower() in ("", "nan", "na", "n/a"):
+            return math.nan
+        return float(s.replace("D", "E").replace("d", "e"))  # Fortran exponents
+
+
+def _parse_table(source: str, rows: list[tuple[int, list[str]]], cols: dict[str, int],
+                 ncols: int, reference: str, col_text: Callable[[int], str]) -> dict[str, np.ndarray]:
+    """Numbers of the wanted (0-based) columns; rows are (1-based line, fields)."""
+    out = {ch: np.empty(len(rows)) for ch in cols}
+    for r, (line, fields) in enumerate(rows):
+        if len(fields) != ncols:
+            wanted = [ch for ch, j in cols.items() if j >= len(fields)]
+            raise ValueError(
+                f"{source}: line {line} has {len(fields)} columns, expected {ncols} as in {reference}"
+                + (f" (channel {wanted[0]!r} is missing there)" if wanted else "")
+            )
+        for ch, j in cols.items():
+            try:
+                out[ch][r] = _number(fields[j])
+            except ValueError:
+                raise ValueError(
+                    f"{source}: channel {ch!r} ({col_text(j)}), line {line}: "
+                    f"{fields[j].strip()!r} is not a number"
+                ) from None
+    return out
+
+
+def _column_index(source: str, ch: str, spec, ncols: int, header: list[str] | None) -> int:
+    """0-based column index of channel ``ch`` from a header name or a 1-based number."""
+    if isinstance(spec, bool) or not isinstance(spec, (str, int, np.integer)):
+        raise TypeError(f"{source}: columns[{ch!r}] must be a header name or a 1-based column number, "
+                        f"got {spec!r}")
+    if isinstance(spec, (int, np.integer)):
+        if not 1 <= spec <= ncols:
+            raise ValueError(f"{source}: channel {ch!r}: column {spec} is out of range; the file has "
+                             f"{ncols} columns (column numbers are 1-based)")
+        return int(spec) - 1
+    if header is None:
+        raise ValueError(f"{source}: channel {ch!r}: the file has no header, so its column must be a "
+                         f"1-based number, got {spec!r}")
+    names = [_split_unit(h)[0] for h in header]
+    for j, h in enumerate(header):
+        if h.strip() == spec:
+            return j
+    for j, n in enumerate(names):
+        if n == spec:
+            return j
+    raise ValueError(f"{source}: missing channel {ch!r}: no column {spec!r} in the header {names}")
+
+
+def _split_unit(header: str) -> tuple[str, str | None]:
+    m = _UNIT_HEADER.match(header)
+    if m and m.group("name"):
+        return m.group("name"), m.group("unit").strip()
+    return header.strip(), None
+
+
+def load_csv(
+    path: str | os.PathLike,
+    inputs: Sequence[str],
+    outputs: Sequence[str],
+    time: str | int = "t",
+    columns: Columns | None = None,
+    units: Mapping[str, str] | None = None,
+    t_start: float | None = None,
+    t_end: float | None = None,
+    name: str | None = None,
+    *,
+    delimiter: str = ",",
+    comment: str = "#",
+    initial_state: Mapping[str, float] | None = None,
+    scale: Mapping[str, float] | None = None,
+    time_tolerance: float = 1e-3,
+) -> Maneuver:
+    """A maneuver from a CSV file with a header row.
+
+    Arguments:
+        path: the file.  Lines starting with ``comment`` and blank lines are skipped;
+            the first other line is the header.  A header cell ``alpha [rad]`` names
+            channel ``alpha`` with unit ``rad``.
+        inputs, outputs: the channels of the maneuver.
+        time: the time channel (a header name, or a 1-based column number).
+        columns: channel -> header name or 1-based column number, where the
+            channel name is not itself the header.
+        units: channel -> unit label (overrides units from the header).
+        t_start, t_end: keep the samples with ``t_start <= t <= t_end``.
+        name: the maneuver label (default: the file name without extension).
+        delimiter: the field separator.
+        initial_state, scale, time_tolerance: as for :func:`from_arrays`.
+
+    Rows in error messages are 1-based line numbers of the file.
+    """
+    source = _source(path)
+    time_name, time_spec = _time_key(time, columns)
+    inputs, outputs = _check_names(source, inputs, outputs, time_name)
+    lines = _read_lines(path, source)
+    body = [(k + 1, ln) for k, ln in enumerate(lines)
+            if ln.strip() and not (comment and ln.lstrip().startswith(comment))]
+    if not body:
+        raise ValueError(f"{source}: empty file (no header row)")
+    parsed = list(csv.reader([ln for _, ln in body], delimiter=delimiter))
+    (hline, header), rows = (body[0][0], parsed[0]), [(body[k][0], f) for k, f in enumerate(parsed) if k]
+    if not rows:
+        raise ValueError(f"{source}: no data rows after the header (line {hline})")
+    ncols = len(header)
+    columns = dict(columns or {})
+    cols = {time_name: _column_index(source, time_name, time_spec, ncols, header)}
+    for c in inputs + outputs:
+        cols[c] = _column_index(source, c, columns.get(c, c), ncols, header)
+    header_units = {c: u for c in cols if (u := _split_unit(header[cols[c]])[1])}
+    data = _parse_table(source, rows, cols, ncols, f"the header (line {hline})",
+                        lambda j: f"column {j + 1} {header[j].strip()!r}")
+    lines_of = [ln for ln, _ in rows]
+    t = data.pop(time_name)
+    return _build(source, time_name, t, data, lambda k: f"line {lines_of[k]}", inputs, outputs,
+                  {**header_units, **dict(units or {})}, t_start, t_end,
+                  Path(path).stem if name is None else name, initial_state, scale, time_tolerance)
+
+
+def load_ascii(
+    path: str | os.PathLike,
+    columns: Mapping[str, int],
+    inputs: Sequence[str],
+    outputs: Sequence[str],
+    time: str | int = "t",
+    units: Mapping[str, str] | None = None,
+    t_start: float | None = None,
+    t_end: float | None = None,
+    name: str | None = None,
+    *,
+    comment: str = "#",
+    skip_rows: int = 0,
+    initial_state: Mapping[str, float] | None = None,
+    scale: Mapping[str, float] | None = None,
+    time_tolerance: float = 1e-3,
+) -> Maneuver:
+    """A maneuver from a whitespace-separated text file without a header.
+
+    Arguments:
+        path: the file; every non-blank, non-comment line after ``skip_rows`` lines
+            is one sample with the same number of columns.
+        columns: channel -> **1-based** column number (column 1 is the first), for
+            the time channel and every input and output, e.g. for the HFB-320 record
+            ``{"t": 1, "delta_e": 2, "F_e": 4, "V": 5, "alpha": 6, ...}``.
+        inputs, outputs: the channels of the maneuver.
+        time: the time channel's name in ``columns`` (or its 1-based column number).
+        units, t_start, t_end, initial_state, scale, time_tolerance: as for :func:`load_csv`.
+        name: the maneuver label (default: the file name without extension).
+
+    Fortran exponents (``1.0D-03``) are read.  Rows in error messages are 1-based
+    line numbers of the file.
+    """
+    source = _source(path)
+    if not isinstance(columns, Mapping):
+        raise TypeError(f"{source}: columns must map channel names to 1-based column numbers")
+    time_name, time_spec = _time_key(time, columns)
+    inputs, outputs = _check_names(source, inputs, outputs, time_name)
+    lines = _read_lines(path, source)
+    rows = [(k + 1, ln.split()) for k, ln in enumerate(lines)
+            if k >= skip_rows and ln.strip() and not (comment and ln.lstrip().startswith(comment))]
+    if not rows:
+        raise ValueError(f"{source}: no data rows")
+    ncols = len(rows[0][1])
+    cols = {}
+    for c in (time_name,) + inputs + outputs:
+        spec = time_spec if c == time_name else columns.get(c)
+        if spec is None:
+            raise ValueError(f"{source}: missing channel {c!r}: it is not in columns {dict(columns)}")
+        if isinstance(spec, str):
+            raise TypeError(f"{source}: columns[{c!r}] must be a 1-based column number (the file has no "
+                            f"header), got {spec!r}")
+        cols[c] = _column_index(source, c, spec, ncols, None)
+    data = _parse_table(source, rows, cols, ncols, f"the first data line (line {rows[0][0]})",
+                        lambda j: f"column {j + 1}")
+    lines_of = [ln for ln, _ in rows]
+    t = data.pop(time_name)
+    return _build(source, time_name, t, data, lambda k: f"line {lines_of[k]}", inputs, outputs,
+                  units, t_start, t_end, Path(path).stem if name is None else name,
+                  initial_state, scale, time_tolerance)
+
+
+def save_csv(maneuver: Maneuver, path: str | os.PathLike, time: str = "t", delimiter: str = ",") -> Path:
+    """Write ``maneuver`` as CSV (header ``name [unit]``, full float precision).
+
+    :func:`load_csv` reads it back with the same values and units.
+    """
+    if not isinstance(maneuver, Maneuver):
+        raise TypeError(f"save_csv: expected a Maneuver, got {type(maneuver).__name__}")
+    if time in maneuver.channels:
+        raise ValueError(f"save_csv: time column {time!r} clashes with a channel name")
+    names = [time, *maneuver.inputs, *maneuver.outputs]
+    units = {time: maneuver.units.get(time, "s"), **maneuver.units}
+    header = [f"{n} [{units[n]}]" if units.get(n) else n for n in names]
+    cols = [maneuver.time] + [maneuver[c] for c in names[1:]]
+    path = Path(path)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f, delimiter=delimiter)
+        w.writerow(header)
+        for k in range(maneuver.n_samples):
+            w.writerow([repr(float(c[k])) for c in cols])
+    return path

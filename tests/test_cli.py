@@ -1,0 +1,203 @@
+"""The TOML-driven CLI end to end on simulated data, and its messages for broken configs."""
+
+import json
+import logging
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ped_jax as pj
+from ped_jax._cli import run_config
+import helpers as H
+
+REPO = Path(__file__).resolve().parent.parent
+NOISE = {"alpha": 2e-4, "q": 5e-4}
+START = H.offsets(H.STABLE_TRUTH, {"Za": 40.0, "Zde": 30.0, "Ma": -30.0, "Mq": 50.0, "Mde": 20.0})
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    """A simulated 3211 record saved as CSV with a column map (headers unlike channel names)."""
+    d = tmp_path_factory.mktemp("cli")
+    man = H.with_noise(H.stable_maneuver(n=300), NOISE, seed=11)
+    rows = np.stack([man.time, man["de"], np.degrees(man["alpha"]), man["q"]], axis=1)
+    np.savetxt(d / "flight.csv", rows, delimiter=",", header="TIME,ELEV,AOA_DEG,Q", comments="", fmt="%.17g")
+    (d / "mymodel.py").write_text(textwrap.dedent("""
+        import helpers
+
+        def make(name="from a file"):
+            m = helpers.stable_model()
+            return m
+    """))
+    return d
+
+
+def _config(d: Path, body: str, name="run.toml") -> Path:
+    p = d / name
+    p.write_text(textwrap.dedent(body))
+    return p
+
+
+GOOD = """
+    [model]
+    function = "helpers:stable_model"
+
+    [data]
+    file = "flight.csv"
+    loader = "csv"
+    time = "t"
+    inputs = ["de"]
+    outputs = ["alpha", "q"]
+    columns = {{ t = "TIME", de = "ELEV", alpha = "AOA_DEG", q = 4 }}
+    units = {{ t = "s", de = "rad", alpha = "rad", q = "rad/s" }}
+    scale = {{ alpha = 0.017453292519943295 }}
+    t_end = {t_end}
+
+    [parameters]
+    Za = {Za}
+    Zde = {{ start = {Zde}, bounds = [-1.0, 1.0] }}
+    Ma = {Ma}
+    Mq = {{ start = {Mq}, fixed = false }}
+    Mde = {Mde}
+
+    [estimation]
+    schedule = [["decoupled", 3], ["coupled", 20]]
+    method = "gauss-newton"
+    covariance = "diagonal"
+
+    [output]
+    dir = "unused_out"
+    reference = {{ Za = -1.5, Ma = -8.0 }}
+"""
+
+
+def test_end_to_end(data_dir, tmp_path, capsys, caplog):
+    t_end = 4.98
+    cfg = _config(data_dir, GOOD.format(t_end=t_end, **START))
+    out = tmp_path / "out"
+    with caplog.at_level(logging.INFO, logger="ped_jax"):
+        rc = run_config(cfg, out=out)
+    printed = capsys.readouterr()
+    assert rc == 0, printed.err
+    for name in ("result.json", "summary.txt", "time_histories_flight.png", "residuals_flight.png",
+                 "compare_flight.png", "convergence.png", "correlation.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    assert (out / "convergence.png").read_bytes().startswith(b"\x89PNG")
+    r = pj.EstimationResult.from_json(out / "result.json")
+    assert r.converged and r.coupling == "coupled" and [s.coupling for s in r.stages] == ["decoupled", "coupled"]
+    assert sum(e.shape[0] for e in r.residuals) == 250  # t_end = 4.98 s keeps samples 0..249
+    for k, truth in H.STABLE_TRUTH.items():
+        assert abs(r.params[k] - truth) < 4 * r.std[k] + 1e-3 * abs(truth), (k, r.params[k], r.std[k])
+        assert r.start[k] == pytest.approx(START[k])
+    summary = (out / "summary.txt").read_text()
+    assert "status: converged" in summary and "CR std" in summary
+    assert "status: converged" in printed.out and "wrote" in printed.out
+    assert "iteration" in caplog.text and "decoupled" in caplog.text  # per-iteration progress
+    assert "loaded Maneuver('flight'" in caplog.text
+
+
+def test_model_from_a_file_and_fixed_parameter(data_dir, tmp_path, capsys):
+    body = GOOD.format(t_end=5.98, **START).replace('"helpers:stable_model"', '"mymodel.py:make"')
+    body = body.replace("Mde = {0}".format(START["Mde"]), "Mde = { fixed = true }")
+    body = body.replace('[["decoupled", 3], ["coupled", 20]]', '"coupled"')
+    cfg = _config(data_dir, body, "file_model.toml")
+    rc = run_config(cfg, out=tmp_path / "o2")
+    assert rc == 0, capsys.readouterr().err
+    r = json.loads((tmp_path / "o2" / "result.json").read_text())
+    assert r["fixed"] == ["Mde"] and r["params"]["Mde"] == H.STABLE_TRUTH["Mde"]
+    assert "Mde" not in r["std"]
+
+
+BROKEN = [
+    # (description, edit of the good config -> text, the key the message must name)
+    ("invalid toml", lambda s: s + "\n[[[\n", "not valid TOML"),
+    ("unknown section", lambda s: s + "\n[plots]\nx = 1\n", "config.plots: unknown key"),
+    ("no model", lambda s: s.replace('[model]\nfunction = "helpers:stable_model"', ""), "model: missing"),
+    ("bad module", lambda s: s.replace("helpers:stable_model", "no_such_mod:f"), "model.function: cannot import"),
+    ("no function", lambda s: s.replace("helpers:stable_model", "helpers:nope"), "model.function: module 'helpers' has no function 'nope'"),
+    ("not a model", lambda s: s.replace("helpers:stable_model", "helpers:stable_maneuver"),
+     "model.function: helpers:stable_maneuver returned Maneuver, not a ped_jax.Model"),
+    ("bad options", lambda s: s.replace('function = "helpers:stable_model"', 'function = "helpers:stable_model"\noptions = { wings = 2 }'),
+     "model.options: helpers:stable_model does not accept these options"),
+    ("no colon", lambda s: s.replace("helpers:stable_model", "helpers"), "model.function: expected 'module:function'"),
+    ("missing file", lambda s: s.replace('"flight.csv"', '"nope.csv"'), "data.file:"),
+    ("unset env", lambda s: s.replace('"flight.csv"', '"${PED_JAX_SURELY_UNSET_VAR}"'), "data.file: environment variable PED_JAX_SURELY_UNSET_VAR is not set"),
+    ("missing channel", lambda s: s.replace('q = 4 }', 'q = "QQ" }'), "data: file"),
+    ("data key typo", lambda s: s.replace("t_end", "t_ned"), "data.t_ned: unknown key"),
+    ("bad loader", lambda s: s.replace('loader = "csv"', 'loader = "xls"'), "data.loader: 'xls' is not one of"),
+    ("wrong type", lambda s: s.replace('inputs = ["de"]', 'inputs = "de"'), "data.inputs: expected an array"),
+    ("unknown parameter", lambda s: s.replace("Ma = ", "Mx = "), "parameters.Mx: not a parameter"),
+    ("start outside bounds", lambda s: s.replace("bounds = [-1.0, 1.0]", "bounds = [0.0, 1.0]"), "parameters.Zde:"),
+    ("bad parameter key", lambda s: s.replace("fixed = false", "free = false"), "parameters.Mq.free: unknown key"),
+    ("estimation typo", lambda s: s.replace('method = "gauss-newton"', 'methd = "gauss-newton"'), "estimation.methd: unknown key"),
+    ("bad method", lambda s: s.replace('"gauss-newton"', '"newton"'), "estimation: method: 'newton'"),
+    ("bad schedule", lambda s: s.replace('["coupled", 20]', '["coupled"]'), "estimation.schedule[1]: expected [coupling, iterations]"),
+    ("bad coupling", lambda s: s.replace('["coupled", 20]', '["sideways", 20]'), "estimation: schedule[1]"),
+    ("output typo", lambda s: s.replace('dir = "unused_out"', 'folder = "x"'), "output.folder: unknown key"),
+    ("reference name", lambda s: s.replace("reference = { Za", "reference = { Zq"), "output.reference.Zq"),
+]
+
+
+@pytest.mark.parametrize("what,edit,key", BROKEN, ids=[b[0] for b in BROKEN])
+def test_broken_config_names_the_key(data_dir, capsys, what, edit, key):
+    cfg = _config(data_dir, edit(textwrap.dedent(GOOD.format(t_end=5.98, **START))), "broken.toml")
+    rc = run_config(cfg, out=data_dir / "never")
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert key in err, err
+    assert "Traceback" not in err and err.startswith("ped_jax: error in")
+    assert not (data_dir / "never").exists()
+
+
+def test_missing_config_file(tmp_path, capsys):
+    assert run_config(tmp_path / "none.toml") == 2
+    assert "config: file" in capsys.readouterr().err
+
+
+def test_python_m_ped_jax_exits_nonzero_without_traceback(data_dir):
+    cfg = _config(data_dir, GOOD.format(t_end=5.98, **START).replace("t_end", "t_emd"), "cli_broken.toml")
+    proc = subprocess.run([sys.executable, "-m", "ped_jax", "estimate", str(cfg)], cwd=REPO,
+                          capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")]),
+                               "JAX_PLATFORMS": "cpu"})
+    assert proc.returncode == 2
+    assert "data.t_emd: unknown key" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_shipped_hfb320_config_parses(monkeypatch, tmp_path):
+    """The example config is complete (the estimation itself runs in test_hfb320.py)."""
+    from ped_jax import _cli
+
+    rec = tmp_path / "fake.asc"
+    t = 0.1 * np.arange(601)
+    cols = np.zeros((601, 20))
+    cols[:, 0] = t
+    cols[:, 4] = 106.0
+    cols[:, 3] = 11600.0
+    np.savetxt(rec, cols, fmt="%.5f")
+    monkeypatch.setenv("PED_JAX_HFB320", str(rec))
+    model, maneuvers, opts, out = _cli.prepare(REPO / "examples" / "hfb320.toml")
+    assert model.states == ("V", "alpha", "theta", "q") and len(model.parameters) == 11
+    assert model.parameters["Cmq"].bounds == (-200.0, 0.0)
+    (m,) = maneuvers
+    assert m.n_samples == 601 and m.initial_state["V"] == 106.023 and m.units["q"] == "rad/s"
+    assert opts["schedule"] == [("decoupled", 4), ("coupled", 30)]
+    assert out["dir"] == "hfb320_results"
+
+
+def test_python_m_ped_jax_shows_progress(data_dir, tmp_path):
+    body = GOOD.format(t_end=2.98, **START).replace('[["decoupled", 3], ["coupled", 20]]', '"coupled"')
+    cfg = _config(data_dir, body.replace('dir = "unused_out"', "plots = false"), "cli_ok.toml")
+    proc = subprocess.run([sys.executable, "-m", "ped_jax", "estimate", str(cfg), "--out", str(tmp_path / "o")],
+                          cwd=REPO, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")]),
+                               "JAX_PLATFORMS": "cpu"})
+    assert proc.returncode == 0, proc.stderr
+    assert "coupled        iteration  1  cost" in proc.stdout and "det R" in proc.stdout
+    assert "status: converged" in proc.stdout
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["result.json", "summary.txt"]
