@@ -47,7 +47,6 @@ on stderr, no traceback).
 
 from __future__ import annotations
 
-import copy
 import importlib
 import importlib.util
 import inspect
@@ -209,9 +208,7 @@ def _with_parameters(model: Model, table: Mapping) -> Model:
             params[name] = Parameter(value, free, bounds)
         except ValueError as err:
             raise ConfigError(f"{key}: {err}") from None
-    new = copy.copy(model)
-    object.__setattr__(new, "parameters", params)  # Model is frozen; only this field changes
-    return new
+    return model.with_parameters(params)
 
 
 def _bound(key: str, v, default: float) -> float:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -134,6 +135,17 @@ class Model(eqx.Module):
     def default_params(self) -> dict[str, float]:
         return {k: p.value for k, p in self.parameters.items()}
 
+    def with_parameters(self, parameters: Mapping[str, float | Parameter]) -> Model:
+        """A copy with some parameters replaced: start value, or a :class:`Parameter`."""
+        params = dict(self.parameters)
+        for k, v in parameters.items():
+            if k not in params:
+                raise ValueError(f"parameters: {k!r} is not a parameter of model {self.name!r}")
+            params[k] = _as_parameter(k, v)
+        new = copy.copy(self)
+        object.__setattr__(new, "parameters", params)  # frozen module: only this field changes
+        return new
+
     def measurement_channel(self, state: str) -> str:
         """The maneuver channel that measures ``state`` (by default, its own name)."""
         return self.measured_states.get(state, state)
@@ -142,13 +154,18 @@ class Model(eqx.Module):
         """x' = f(KO∘x + KOI∘y, u, p), evaluated once per coupling group.
 
         ``masks`` is the (n_groups, n_states) group membership (None: coupled).
+        Each group keeps only its own rows of f, so XLA drops the rest: for a
+        model written row by row this costs about one f, not one per group.
         """
         if masks is None or masks.shape[0] == 1:
             return self.state_fn(x, u, p)
-        m = jnp.asarray(masks)
-        mixed = jnp.where(m > 0, x, y)
-        rows = jax.vmap(lambda xm: jnp.asarray(self.state_fn(xm, u, p)))(mixed)
-        return jnp.sum(m * rows, axis=0)
+        m = np.asarray(masks) > 0
+        rows = [None] * m.shape[1]
+        for g in range(m.shape[0]):
+            xdot = jnp.asarray(self.state_fn(jnp.where(m[g], x, y), u, p))
+            for i in np.flatnonzero(m[g]):
+                rows[i] = xdot[i]
+        return jnp.stack(rows)
 
     def _check_shapes(self) -> None:
         nx, nu, ny = len(self.states), len(self.inputs), len(self.outputs)

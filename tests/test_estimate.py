@@ -234,3 +234,14 @@ def test_state_limit_is_reported(stable):
     assert abs(sim.state("q")[k]) > 0.01 and np.all(np.abs(sim.state("q")[:k]) <= 0.01)
     r = pj.estimate(model, man, schedule=[("coupled", 5)])
     assert r.status is pj.Status.DIVERGED and "state 'q'" in r.message
+
+
+def test_with_parameters_copies(stable):
+    model, man = stable
+    m2 = model.with_parameters({"Za": -2.0, "Zde": pj.Parameter(-0.2, free=False)})
+    assert m2.parameters["Za"].value == -2.0 and not m2.parameters["Zde"].free
+    assert model.parameters["Za"].value == H.STABLE_TRUTH["Za"] and model.parameters["Zde"].free
+    r = pj.estimate(m2, man, schedule=[("coupled", 20)])
+    assert "Zde" in r.fixed and r.params["Za"] == pytest.approx(-1.5, rel=1e-6)
+    with pytest.raises(ValueError, match="'Zq' is not a parameter"):
+        model.with_parameters({"Zq": 1.0})
