@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 
 
@@ -13,6 +14,8 @@ def main(argv=None) -> int:
     demo = sub.add_parser("demo", help="run the built-in demonstration")
     demo.add_argument("--out", default="ped_jax_demo", help="output folder (default ./ped_jax_demo)")
     demo.add_argument("--quiet", action="store_true", help="no per-iteration progress")
+    demo.add_argument("--linear", action="store_true",
+                      help="the small built-in linear demo instead of the paper's experiment")
     est = sub.add_parser("estimate", help="estimate from a TOML configuration file")
     est.add_argument("config", help="path of the CONFIG.toml")
     est.add_argument("--out", default=None, help="output folder (overrides the config)")
@@ -22,9 +25,18 @@ def main(argv=None) -> int:
     if not args.quiet:
         logging.getLogger("ped_jax").setLevel(logging.INFO)
     if args.command == "demo":
-        from ._demo_linear import run
+        if args.linear:
+            from ._demo_linear import run
 
-        run()
+            run()
+            return 0
+        # Many small programs, each compiled once and run in milliseconds: XLA's lowest backend
+        # optimisation level compiles them about 20 % faster (unless XLA_FLAGS says otherwise).
+        if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+            os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+        from .aircraft._demo import run
+
+        run(out_dir=args.out, quiet=args.quiet)
         return 0
     from ._cli import run_config
 

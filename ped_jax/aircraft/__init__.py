@@ -13,6 +13,7 @@ Entry points::
     ref = reference_derivatives(rec)             # {"CN_alpha": ..., "Cm_eta_can": ...}
     c0 = trim_coefficients(rec)                  # {"CT0", "CN0", "Cm0"}
     time_to_double(rec.trim)                     # open loop, ~0.20 s
+    lin = linear_model(rec); nl = nonlinear_model(rec)   # the estimation models (Table 1)
 
 All quantities are SI with angles in rad; float64 (enabled by importing ``ped_jax``).
 """
@@ -34,6 +35,11 @@ from ._reference import (
     longitudinal_aero, reference_derivatives, reference_jacobian, reference_point,
     trim_coefficients,
 )
+from ._estimation_models import (
+    ESTIMATED, PAPER_FINAL_OFFSETS_PCT, START_OFFSETS_PCT, SURFACE_INPUTS, TABLE1_NAMES,
+    TrimConstants, linear_matrices, linear_model, maneuver_from_record, model_maneuver,
+    nonlinear_model, start_values, table1_reference, trim_constants,
+)
 from ._trim import (
     LONG_STATES, TrimPoint, closed_loop_eigenvalues, closed_loop_jacobian, default_aircraft,
     open_loop_eigenvalues, open_loop_jacobian, time_to_double, trim,
@@ -49,4 +55,7 @@ __all__ = [
     "reference_derivatives", "reference_jacobian", "reference_point", "trim_coefficients",
     "LONG_STATES", "TrimPoint", "closed_loop_eigenvalues", "closed_loop_jacobian",
     "default_aircraft", "open_loop_eigenvalues", "open_loop_jacobian", "time_to_double", "trim",
+    "ESTIMATED", "PAPER_FINAL_OFFSETS_PCT", "START_OFFSETS_PCT", "SURFACE_INPUTS", "TABLE1_NAMES",
+    "TrimConstants", "linear_matrices", "linear_model", "maneuver_from_record", "model_maneuver",
+    "nonlinear_model", "start_values", "table1_reference", "trim_constants",
 ]
