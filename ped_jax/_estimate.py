@@ -24,6 +24,7 @@ from ._problem import (
     noise_covariance, prepare, residuals, transform_kinds,
 )
 from ._per_maneuver import layout, qualified
+from ._structured import check_jacobian, make_sparsity
 from ._results import EstimationResult, History, StageRecord, Status
 
 logger = logging.getLogger("ped_jax")
@@ -116,6 +117,7 @@ class _Options:
     output_biases: object
     state_biases: object
     R_per_maneuver: bool
+    jacobian: str = "dense"
 
 
 def _as_maneuvers(maneuvers) -> tuple[Maneuver, ...]:
@@ -176,6 +178,7 @@ def _setup(model, maneuvers, o: _Options) -> tuple[_Setup, list]:
     if not 0 < float(o.rtol) < 1:
         raise ValueError(f"rtol: must be in (0, 1), got {o.rtol}")
     check_method(o.integrator)
+    check_jacobian(o.jacobian)
     sched = resolve_schedule(model, o.schedule, maneuvers, mi)
     data = prepare(model, maneuvers, o.divergence_factor)
 
@@ -198,6 +201,9 @@ def _setup(model, maneuvers, o: _Options) -> tuple[_Setup, list]:
                        o.integrator, o.covariance, len(lay.free), bool(o.R_per_maneuver))
     theta0 = np.concatenate([np.array([values[n] for n in free], dtype=np.float64), lay.start])
     tr, z0 = make_transform(model, free, theta0, lay.scale)
+    if o.jacobian == "structured":
+        struct = dataclasses.replace(struct, jacobian="structured", sparsity=make_sparsity(
+            struct, theta0[:len(free)], [values[n] for n in fixed_names], data))
     setup = _Setup(
         struct=struct, schedule=sched, method=o.method, settings=Settings(rtol=float(o.rtol)),
         maneuvers=maneuvers, start=dict(zip(free + lay.free, theta0.tolist())),
@@ -224,6 +230,7 @@ def estimate(
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     rtol: float = 1e-6,
     divergence_factor: float = 10.0,
+    jacobian: str = "dense",
 ) -> EstimationResult:
     """Estimate the model parameters from one or several maneuvers (output error, ML).
 
@@ -257,9 +264,14 @@ def estimate(
         rtol: convergence on the relative parameter change.
         divergence_factor: a state more than this many times its measured
             amplitude away from its measurement counts as diverged.
+        jacobian: ``"dense"`` (``jacfwd`` through the integration) or
+            ``"structured"``: forward sensitivities that exploit the coupling
+            groups (a parameter moves only the states of the groups whose
+            equations it enters), the same values at a lower cost when decoupled.
     """
     o = _Options(start, fixed, schedule, method, covariance, integrator, max_iterations, rtol,
-                 divergence_factor, initial_states, output_biases, state_biases, R_per_maneuver)
+                 divergence_factor, initial_states, output_biases, state_biases, R_per_maneuver,
+                 jacobian)
     setup, data = _setup(model, maneuvers, o)
     settings = dataclasses.replace(setup.settings, progress=logger.isEnabledFor(logging.INFO))
     out = _solve_jit(setup.struct, setup.schedule, setup.method, settings,
@@ -288,6 +300,7 @@ def estimate_batch(
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     rtol: float = 1e-6,
     divergence_factor: float = 10.0,
+    jacobian: str = "dense",
 ) -> list[EstimationResult]:
     """Estimate each maneuver on its own, all in one vmapped, jitted call.
 
@@ -300,9 +313,14 @@ def estimate_batch(
     if len(lengths) != 1:
         raise ValueError(f"maneuvers: estimate_batch needs equal lengths, got {sorted(lengths)} samples")
     o = _Options(start, fixed, schedule, method, covariance, integrator, max_iterations, rtol,
-                 divergence_factor, initial_states, output_biases, state_biases, False)
+                 divergence_factor, initial_states, output_biases, state_biases, False, jacobian)
     setups, datas = zip(*(_setup(model, [m], o) for m in ms))
     s0 = setups[0]
+    if s0.struct.sparsity is not None:  # one static sparsity for all: the union of the probes
+        sp = s0.struct.sparsity
+        for s in setups[1:]:
+            sp = sp.union(s.struct.sparsity)
+        s0 = dataclasses.replace(s0, struct=dataclasses.replace(s0.struct, sparsity=sp))
     stack = lambda *a: jnp.stack(a)  # noqa: E731
     z0 = jnp.stack([s.z0 for s in setups])
     tr = jax.tree_util.tree_map(stack, *[s.tr for s in setups])

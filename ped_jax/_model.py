@@ -154,18 +154,13 @@ class Model(eqx.Module):
         """x' = f(KO∘x + KOI∘y, u, p), evaluated once per coupling group.
 
         ``masks`` is the (n_groups, n_states) group membership (None: coupled).
-        Each group keeps only its own rows of f, so XLA drops the rest: for a
-        model written row by row this costs about one f, not one per group.
         """
         if masks is None or masks.shape[0] == 1:
             return self.state_fn(x, u, p)
-        m = np.asarray(masks) > 0
-        rows = [None] * m.shape[1]
-        for g in range(m.shape[0]):
-            xdot = jnp.asarray(self.state_fn(jnp.where(m[g], x, y), u, p))
-            for i in np.flatnonzero(m[g]):
-                rows[i] = xdot[i]
-        return jnp.stack(rows)
+        m = jnp.asarray(masks)
+        mixed = jnp.where(m > 0, x, y)
+        rows = jax.vmap(lambda xm: jnp.asarray(self.state_fn(xm, u, p)))(mixed)
+        return jnp.sum(m * rows, axis=0)
 
     def _check_shapes(self) -> None:
         nx, nu, ny = len(self.states), len(self.inputs), len(self.outputs)

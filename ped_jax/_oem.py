@@ -22,6 +22,7 @@ from ._coupling import Coupling
 from ._problem import (
     ManeuverData, Structure, Transform, noise_covariance, residuals, weighted, weighting,
 )
+from ._structured import jacobian_theta, structured_residual
 from ._types import Array, Bool, Float, Int
 
 logger = logging.getLogger("ped_jax")
@@ -104,7 +105,11 @@ def run_stage(
     def errors(z):
         return residuals(struct, coupling, tr.theta(struct.kinds, z), fixed, data)
 
+    structured = structured_residual(struct, coupling) if struct.jacobian == "structured" else None
+
     def fn(z, W):
+        if structured is not None:  # same values, Jacobian by structured forward sensitivities
+            return structured(z, W, tr, fixed, data), None
         es, _ = errors(z)
         return weighted(es, W), None
 
@@ -212,7 +217,10 @@ def information(struct: Structure, coupling: Coupling, theta, fixed, data, R):
     def r(th):
         return weighted(residuals(struct, coupling, th, fixed, data)[0], W)
 
-    J = jax.jacfwd(r)(theta)
+    if struct.jacobian == "structured":
+        J = jacobian_theta(struct, coupling, theta, fixed, data, W)[1]
+    else:
+        J = jax.jacfwd(r)(theta)
     return J.T @ J
 
 

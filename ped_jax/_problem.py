@@ -60,6 +60,10 @@ class Structure:
     covariance: str
     n_extra: int = 0
     R_per_maneuver: bool = False
+    jacobian: str = "dense"
+    """'dense' (jacfwd through the scan) or 'structured' (ped_jax._structured)."""
+    sparsity: object = None
+    """The structured Jacobian's static :class:`~ped_jax._structured.Sparsity`."""
 
     @property
     def n_free(self) -> int:

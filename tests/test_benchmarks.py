@@ -1,0 +1,64 @@
+"""Smoke runs of the benchmark scripts (--quick, on the smallest sizes): they run, write their
+results, and the methods agree on the estimates.  Timings are never asserted."""
+
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+
+BENCH = os.path.join(os.path.dirname(__file__), "..", "benchmarks")
+sys.path.insert(0, BENCH)
+
+import coupled_vs_decoupled  # noqa: E402
+import scaling  # noqa: E402
+
+
+def test_coupled_vs_decoupled_quick(tmp_path, capsys):
+    report = coupled_vs_decoupled.main(["--quick", "--cases", "unstable", "--couplings", "coupled,decoupled",
+                                        "--out", str(tmp_path)])
+    text = capsys.readouterr().out
+    assert "| coupling |" in text and "scipy" in text
+    saved = json.loads((tmp_path / "coupled_vs_decoupled_quick.json").read_text())
+    assert set(saved) >= {"machine", "cases", "ratios", "peers"}
+    assert set(saved["peers"]) == {"scipy_fd_total_s", "jax_fd_jacobian_s", "jacrev_jacobian_s"}
+    assert set(saved["ratios"]) >= {"decoupled_over_coupled_jacobian", "decoupled_over_coupled_iteration",
+                                    "scipy_fd_over_ped_jax_total"}
+    case = report["cases"]["unstable"]
+    for key in ("compile_s", "residual_s", "jacobian_dense_s", "jacobian_structured_s", "iteration_s",
+                "iterations", "total_s", "final_cost"):
+        assert key in case["decoupled"] and key in case["coupled"]
+    # the unstable aircraft: coupled diverges, decoupled converges
+    assert case["coupled"]["status"] == "diverged"
+    dec = case["decoupled"]
+    assert dec["status"] == "converged"
+    # the Jacobians agree: structured and jacrev to rounding, central differences to their truncation
+    for cp in ("coupled", "decoupled"):
+        dev = case[cp]["jacobian_max_rel_deviation_from_jacfwd"]
+        assert dev["jacobian_structured"] < 1e-12 and dev["jacrev"] < 1e-12 and dev["jax_fd"] < 1e-6
+    # scipy's least_squares on a NumPy RK4 (FD Jacobian, same R relaxation) finds the same estimates
+    peer = report["peers_by_case"]["unstable"]["decoupled"]
+    assert peer["scipy_fd_status"] == "converged"
+    for k, v in dec["estimates"].items():
+        assert peer["scipy_fd_estimates"][k] == pytest.approx(v, rel=1e-4), k
+        assert v == pytest.approx(coupled_vs_decoupled.BM.UNSTABLE_TRUTH[k], rel=0.1), k
+
+
+def test_scaling_quick(tmp_path):
+    report = scaling.main(["--quick", "--N", "250,500", "--M", "2", "--sections", "N,batch,traces",
+                           "--batch-models", "fighter", "--out", str(tmp_path)])
+    assert (tmp_path / "scaling_quick.json").exists() and (tmp_path / "scaling_quick.png").stat().st_size > 0
+    truth = scaling._chain(scaling.N_PARAMS_FOR_N)[1]
+    for row in report["N_sweep"]:
+        assert row["structured"]["status"] == "converged"
+        for k, v in row["structured"]["estimates"].items():
+            assert v == pytest.approx(truth[k], rel=0.2, abs=0.05), k
+    assert np.isfinite(report["exponent_N"])
+    rows = report["batch"]["fighter"]["rows"]
+    assert all(r["structured"]["converged"] == r["M"] for r in rows)
+    for k, v in rows[-1]["structured"]["estimates_median"].items():
+        assert v == pytest.approx(scaling.BM.UNSTABLE_TRUTH[k], rel=0.1), k
+    traces = report["traces"]["structured"]
+    assert traces["first_estimate"] > 0
+    assert not traces["retraced_on_new_data"]
