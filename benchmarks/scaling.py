@@ -240,10 +240,11 @@ def plot(report, path):
         for jac in report["jacobians"]:
             ax.loglog(M, [r[jac]["total_s"] for r in rows], "o-", label=f"{name}: batch total ({jac} J)")
             ax.loglog(M, [r[jac]["per_maneuver_s"] for r in rows], "s--", label=f"{name}: per maneuver ({jac} J)")
-        one = rows[0][report["jacobians"][-1]]["total_s"]
-        ax.loglog(M, [one * 20 * (m >= 256) + one * (m < 256) for m in M], "x", color="red", ms=9)
+        if 256 in M and M[0] == 1:  # the target: 256 maneuvers in <= 20 x the time of one
+            for jac in report["jacobians"]:
+                ax.loglog([256], [20 * rows[0][jac]["total_s"]], "x", color="red", ms=9)
     ax.set_xlabel("maneuvers M (one estimate_batch call, vmap)")
-    ax.set_title("paper scale, 236 samples (x: 20 × one at M = 256)")
+    ax.set_title("236 samples (red x: target, 20 × one)")
     ax.legend(fontsize=7)
     ax.grid(True, which="both", alpha=0.3)
     fig.suptitle(f"ped_jax scaling on {report['machine']['cpu']} ({report['machine']['cores']} cores, "
