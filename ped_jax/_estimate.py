@@ -20,8 +20,8 @@ from ._oem import (
     covariance, information, run_stage,
 )
 from ._problem import (
-    Structure, Transform, check_coupling, check_method, make_transform, measured_channels,
-    noise_covariance, prepare, residuals, transform_kinds,
+    Structure, Transform, check_coupling, check_method, describe_divergence, make_transform,
+    measured_channels, noise_covariance, prepare, residuals, transform_kinds,
 )
 from ._per_maneuver import layout, qualified
 from ._structured import check_jacobian, make_sparsity
@@ -431,12 +431,9 @@ def _where(model, maneuvers, data, so) -> dict:
     """Maneuver, time and state of the first diverged maneuver of a stage."""
     idx = np.flatnonzero(so.div_maneuver)
     m = int(idx[0]) if idx.size else 0
-    sample, state = int(so.div_sample[m]), int(so.div_state[m])
+    sample = int(so.div_sample[m])
     t = float(data[m].t0 + sample * data[m].h)
-    name = model.states[state] if state >= 0 else None
-    what = f"state {name!r}" if name else "model outputs not finite"
-    return {"maneuver": maneuvers[m].name, "time_s": t, "sample": sample, "state": name,
-            "text": f"maneuver {maneuvers[m].name!r} at t = {t:.4f} s, {what}"}
+    return describe_divergence(model, maneuvers[m].name, t, sample, int(so.div_state[m]))
 
 
 def _singular(free, M) -> list[str]:

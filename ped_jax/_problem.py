@@ -208,6 +208,14 @@ def prepare(
     return out
 
 
+def describe_divergence(model: Model, maneuver: str, t: float, sample: int, state: int) -> dict:
+    """Where a simulation diverged: maneuver, time, sample, state name, and a text."""
+    name = model.states[state] if state >= 0 else None
+    what = f"state {name!r}" if name else "model outputs not finite"
+    return {"maneuver": maneuver, "time_s": float(t), "sample": int(sample), "state": name,
+            "text": f"maneuver {maneuver!r} at t = {t:.4f} s, {what}"}
+
+
 def check_coupling(model: Model, maneuvers: Sequence[Maneuver], coupling: Coupling) -> None:
     """A state can be decoupled only if it is measured in every maneuver."""
     for m in maneuvers:

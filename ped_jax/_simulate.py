@@ -13,7 +13,9 @@ import numpy as np
 from ._coupling import Coupling, resolve_coupling
 from ._maneuver import Maneuver
 from ._model import Model
-from ._problem import Structure, check_coupling, check_method, prepare, simulate_data
+from ._problem import (
+    Structure, check_coupling, check_method, describe_divergence, prepare, simulate_data,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,11 +91,9 @@ def simulate(
         X, Y, div = jax.tree_util.tree_map(np.asarray, _run(struct, c, p, d))
         info, msg = None, "no divergence"
         if bool(div.diverged):
-            k, s = int(div.sample), int(div.state)
-            name = model.states[s] if s >= 0 else None
-            info = {"maneuver": m.name, "time_s": float(m.time[k]), "sample": k, "state": name}
-            what = f"state {name!r}" if name else "model outputs not finite"
-            msg = f"diverged: maneuver {m.name!r} at t = {m.time[k]:.4f} s, {what}"
+            k = int(div.sample)
+            info = describe_divergence(model, m.name, m.time[k], k, int(div.state))
+            msg = f"diverged: {info.pop('text')}"
         sims.append(Simulation(m.name, c.label, m.time, X, Y, model.states, model.outputs,
                                bool(div.diverged), msg, info))
     return sims[0] if single else sims
