@@ -24,10 +24,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ped_jax as pj  # noqa: E402  (enables float64)
-from ped_jax import _structured  # noqa: E402
-from ped_jax._coupling import resolve_coupling  # noqa: E402
-from ped_jax._estimate import _Options, _setup  # noqa: E402
-from ped_jax._problem import residuals, weighted  # noqa: E402
+from ped_jax._seam import functions, prepare_problem  # noqa: E402  (the documented internal seam)
 
 
 def machine() -> dict:
@@ -112,46 +109,40 @@ class Problem:
     """One (model, maneuvers, coupling) set up as ped_jax.estimate does, with jitted pieces."""
 
     def __init__(self, model, maneuvers, start, coupling, fixed=()):
-        o = _Options(start, fixed, None, "gauss-newton", "diagonal", "rk4", 20, 1e-6, 10.0,
-                     None, None, None, False, "structured")
-        self.setup, self.data = _setup(model, maneuvers, o)
-        self.struct = self.setup.struct
-        self.coupling = resolve_coupling(coupling, model.states)
+        self.prep = prepare_problem(model, maneuvers, start=start, fixed=fixed)
+        self.setup, self.data = self.prep.setup, self.prep.data
+        self.KO = self.prep.KO(coupling)
         ny = len(model.outputs)
         self.W = jnp.broadcast_to(jnp.eye(ny), (len(self.data), ny, ny))
         self.z0 = self.setup.z0
-        struct, c = self.struct, self.coupling
+        f = functions(self.prep)
+        r = f["residual"]
 
-        def r(z, W, tr, fixed, data):
-            return weighted(residuals(struct, c, tr.theta(struct.kinds, z), fixed, data)[0], W)
-
-        fn = _structured.structured_residual(struct, c)
-
-        def solver_view(f):  # what optimistix does: linearize, then materialise (lineax)
-            def J(z, W, tr, fixed, data):
-                _, lin = jax.linearize(lambda zz: f(zz, W, tr, fixed, data), z)
+        def solver_view(fn):  # what optimistix would do with the residual: linearize, materialise
+            def J(z, KO, W, tr, fixed, data):
+                _, lin = jax.linearize(lambda zz: fn(zz, KO, W, tr, fixed, data), z)
                 return jax.vmap(lin, out_axes=1)(jnp.eye(z.shape[0]))
             return J
 
-        def central(z, W, tr, fixed, data, rel=1e-6):
+        def central(z, KO, W, tr, fixed, data, rel=1e-6):
             h = rel * jnp.maximum(jnp.abs(z), 1.0)
             E = jnp.diag(h)
-            up = jax.vmap(lambda e: r(z + e, W, tr, fixed, data))(E)
-            dn = jax.vmap(lambda e: r(z - e, W, tr, fixed, data))(E)
+            up = jax.vmap(lambda e: r(z + e, KO, W, tr, fixed, data))(E)
+            dn = jax.vmap(lambda e: r(z - e, KO, W, tr, fixed, data))(E)
             return ((up - dn) / (2.0 * h[:, None])).T
 
         self.fns = {
             "residual": jax.jit(r),
-            "jacobian_dense": jax.jit(jax.jacfwd(r)),
+            "jacobian_dense": jax.jit(f["jacobian_dense"]),
             "jacobian_dense_solver": jax.jit(solver_view(r)),
-            "jacobian_structured": jax.jit(solver_view(fn)),
+            "jacobian_structured": jax.jit(f["jacobian_structured"]),
             "jax_fd": jax.jit(central),
             "jacrev": jax.jit(jax.jacrev(r)),
         }
 
     @property
     def args(self):
-        return (self.z0, self.W, self.setup.tr, self.setup.fixed_values, self.data)
+        return (self.z0, self.KO, self.W, self.setup.tr, self.setup.fixed_values, self.data)
 
     def call(self, name):
         return block(self.fns[name](*self.args))

@@ -216,3 +216,78 @@ def chain_maneuver(model, n: int, dt: float = 0.02, noise: float = 1e-3, seed: i
     rng = np.random.default_rng(seed)
     out = {s: sim.state(s) + noise * rng.standard_normal(n) for s in states}
     return pj.Maneuver(t, {"u": u}, out, name=name)
+
+
+# -- a larger case: a linearised 6-DoF model, 12 states, 33 free derivatives ---------------
+SIXDOF_STATES = ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "xe", "ye", "h")
+SIXDOF_INPUTS = ("de", "da", "dr", "dt")
+# Body-axis dimensional derivatives of a generic combat aircraft at Mach 0.6 (stable airframe).
+SIXDOF_TRUTH = {
+    "Xu": -0.03, "Xw": 0.05, "Xq": -1.0, "Zu": -0.12, "Zw": -1.2, "Zq": 190.0,
+    "Mu": 0.002, "Mw": -0.06, "Mq": -1.6,
+    "Yv": -0.25, "Yp": 2.0, "Yr": -195.0, "Lv": -0.06, "Lp": -3.5, "Lr": 0.9,
+    "Nv": 0.03, "Np": -0.05, "Nr": -0.45, "Lw": 0.002, "Nw": -0.001, "Mv": 0.001,
+    "Xde": 0.5, "Zde": -20.0, "Mde": -12.0, "Xdt": 4.0,
+    "Yda": 0.5, "Ydr": 8.0, "Lda": -18.0, "Ldr": 3.0, "Nda": -0.6, "Ndr": -4.0,
+    "Mdt": 0.05, "Ldt": 0.0,
+}
+SIXDOF_V0, SIXDOF_G = 200.0, G0
+
+
+def _sixdof_F(p):
+    """The 12x12 state matrix: rigid-body derivatives, gravity and kinematics about level flight."""
+    import jax.numpy as jnp
+    z = jnp.zeros(())
+    V0, g = SIXDOF_V0, SIXDOF_G
+    rows = [
+        [p["Xu"], z, p["Xw"], z, p["Xq"], z, z, -g + z, z, z, z, z],
+        [z, p["Yv"], z, p["Yp"], z, p["Yr"], g + z, z, z, z, z, z],
+        [p["Zu"], z, p["Zw"], z, p["Zq"], z, z, z, z, z, z, z],
+        [z, p["Lv"], p["Lw"], p["Lp"], z, p["Lr"], z, z, z, z, z, z],
+        [p["Mu"], p["Mv"], p["Mw"], z, p["Mq"], z, z, z, z, z, z, z],
+        [z, p["Nv"], p["Nw"], p["Np"], z, p["Nr"], z, z, z, z, z, z],
+        [z, z, z, 1.0 + z, z, z, z, z, z, z, z, z],
+        [z, z, z, z, 1.0 + z, z, z, z, z, z, z, z],
+        [z, z, z, z, z, 1.0 + z, z, z, z, z, z, z],
+        [1.0 + z, z, z, z, z, z, z, z, z, z, z, z],
+        [z, 1.0 + z, z, z, z, z, z, z, V0 + z, z, z, z],
+        [z, z, -1.0 + z, z, z, z, z, V0 + z, z, z, z, z],
+    ]
+    return jnp.stack([jnp.stack(r) for r in rows])
+
+
+def _sixdof_G(p):
+    import jax.numpy as jnp
+    z = jnp.zeros(())
+    rows = [[p["Xde"], z, z, p["Xdt"]], [z, p["Yda"], p["Ydr"], z], [p["Zde"], z, z, z],
+            [z, p["Lda"], p["Ldr"], p["Ldt"]], [p["Mde"], z, z, p["Mdt"]], [z, p["Nda"], p["Ndr"], z]]
+    rows += [[z, z, z, z]] * 6
+    return jnp.stack([jnp.stack(r) for r in rows])
+
+
+def sixdof_model() -> pj.LinearModel:
+    """12 states, 4 inputs, every state measured; 33 derivatives, all free."""
+    return pj.LinearModel(SIXDOF_STATES, SIXDOF_INPUTS, SIXDOF_STATES, dict(SIXDOF_TRUTH),
+                          F=_sixdof_F, G=_sixdof_G, name="linearised 6-DoF (12 states)")
+
+
+def sixdof_maneuvers(n_maneuvers: int = 4, n: int = 1250, dt: float = 0.02, seed: int = 0):
+    """Noisy data of several maneuvers (elevator, aileron, rudder, throttle multisteps in turn)."""
+    rng = np.random.default_rng(seed)
+    model = sixdof_model()
+    t = np.arange(n) * dt
+    out = []
+    for k in range(n_maneuvers):
+        U = {c: np.zeros(n) for c in SIXDOF_INPUTS}
+        U[SIXDOF_INPUTS[k % 4]] = examples.multistep_3211(t, t_start=1.0, unit=1.0, amplitude=0.02)
+        U[SIXDOF_INPUTS[(k + 1) % 4]] += examples.multistep_3211(t, t_start=8.0, unit=0.7, amplitude=-0.01)
+        blank = pj.Maneuver(t, U, {s: np.zeros(n) for s in SIXDOF_STATES}, name=f"m{k}")
+        sim = pj.simulate(model, blank)
+        scale = np.maximum(np.abs(sim.states).max(axis=0), 1e-3)
+        Y = {s: sim.state(s) + 0.01 * scale[i] * rng.standard_normal(n) for i, s in enumerate(SIXDOF_STATES)}
+        out.append(pj.Maneuver(t, U, Y, name=f"m{k}"))
+    return out
+
+
+def sixdof_start() -> dict:
+    return {k: v * (1.2 if i % 2 else 0.8) for i, (k, v) in enumerate(SIXDOF_TRUTH.items())}

@@ -11,7 +11,7 @@
   independently in one ``ped_jax.estimate_batch`` call (``vmap``).  Target: 256
   maneuvers in <= 20 x the time of one.
 * Recompilation: the same model with new data of the same shape must not retrace;
-  the model's traces are counted.
+  the programs traced are counted.
 
     python benchmarks/scaling.py            # full run (several minutes)
     python benchmarks/scaling.py --quick    # smoke run, under 2 minutes
@@ -32,6 +32,7 @@ import numpy as np
 
 import models as BM
 import ped_jax as pj
+from ped_jax._seam import trace_counts
 
 N_FULL = (250, 500, 1000, 2000, 5000, 10000, 20000)
 N_QUICK = (250, 1000)
@@ -163,17 +164,10 @@ def sweep_batch(Ms, jacobians, repeats, models):
 
 
 def count_traces(jacobians, quick=False):
-    """Traces of the model's state function: first estimate, new data of the same shape
+    """Programs traced (ped_jax._seam.trace_counts): first estimate, new data of the same shape
     (and, unless quick: a batch, a batch of new data, a new shape)."""
-    base, truth = BM.chain_model(5)
-    calls = []
-
-    def f(x, u, p):
-        calls.append(1)
-        return base.state_fn(x, u, p)
-
-    model = pj.Model(base.states, base.inputs, base.outputs, f, base.output_fn, base.parameters,
-                     name="counting chain")
+    model, truth = BM.chain_model(5)
+    base = model
     out = {}
     for jac in jacobians:
         kw = dict(start={k: 1.2 * v for k, v in truth.items()}, schedule=[("coupled", 10)], jacobian=jac)
@@ -181,9 +175,9 @@ def count_traces(jacobians, quick=False):
         counts = {}
 
         def count(key, fn):
-            n = len(calls)
+            n = sum(trace_counts().values())
             fn()
-            counts[key] = len(calls) - n
+            counts[key] = sum(trace_counts().values()) - n
 
         count("first_estimate", lambda: pj.estimate(model, a, **kw))
         count("new_data_same_shape", lambda: pj.estimate(model, b, **kw))
@@ -315,7 +309,7 @@ def markdown(report) -> str:
                 for jac, v in ratios.items()))
             out.append("")
     if report["traces"]:
-        out.append("**Traces of the model's state function** (a counting model; 0 = no retrace)")
+        out.append("**Programs traced** (ped_jax._seam.trace_counts; 0 = no retrace)")
         out.append("")
         keys = ["first_estimate", "new_data_same_shape", "scaled_data_same_shape", "first_batch",
                 "batch_new_data_same_shape", "new_shape"]

@@ -1,12 +1,18 @@
 """ped_jax: output-error estimation of aerodynamic derivatives with equation decoupling.
 
 Importing ped_jax enables float64 in JAX (``jax_enable_x64``): the unstable
-integrations and the Cramer-Rao bounds need it.
+integrations and the Cramer-Rao bounds need it.  It also turns on JAX's
+persistent compilation cache in ``~/.cache/ped_jax`` (see :func:`set_cache_dir`;
+``PED_JAX_CACHE_DIR=off`` or a folder in the environment).
 """
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+from ._cache import configure_default as _configure_cache, set_cache_dir  # noqa: E402
+
+_configure_cache()
 
 __version__ = "0.1.0"
 
@@ -31,6 +37,7 @@ __all__ = [
     "Status",
     "estimate",
     "estimate_batch",
+    "set_cache_dir",
     "simulate",
 ]
 

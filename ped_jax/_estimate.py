@@ -12,94 +12,71 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._assemble import to_result
 from ._coupling import Coupling, resolve_coupling
 from ._maneuver import Maneuver
 from ._model import Model
-from ._oem import (
-    CONVERGED, DIVERGED, MAX_ITERATIONS, SINGULAR, SKIPPED, SOLVERS, Settings,
-    covariance, information, run_stage,
-)
+from ._oem import PROGRESS_LABELS, SOLVERS, Settings
+from ._per_maneuver import layout
 from ._problem import (
-    Structure, Transform, check_coupling, check_method, describe_divergence, make_transform,
-    measured_channels, noise_covariance, prepare, residuals, transform_kinds,
+    Problem, Transform, check_coupling, check_method, make_transform, measured_channels, prepare,
+    transform_kinds,
 )
-from ._per_maneuver import layout, qualified
+from ._results import EstimationResult
+from ._solve import ScheduleData, solve_batch, solve_jit
 from ._structured import check_jacobian, make_sparsity
-from ._results import EstimationResult, History, StageRecord, Status
 
 logger = logging.getLogger("ped_jax")
 
-_CODE = {CONVERGED: Status.CONVERGED, MAX_ITERATIONS: Status.MAX_ITERATIONS,
-         DIVERGED: Status.DIVERGED, SINGULAR: Status.SINGULAR}
 _COVARIANCES = ("diagonal", "full")
-SINGULAR_RCOND = 1e-12  # smallest/largest eigenvalue of the scaled information matrix
 DEFAULT_DECOUPLED_ITERATIONS = 4
 DEFAULT_MAX_ITERATIONS = 20
+MAX_HISTORY = 2 ** 16  # rows of history a run may record: far beyond any OEM's needs
 
 ScheduleSpec = Sequence[tuple[Coupling | str | Iterable[Iterable[str]], int]]
 
 
-# -- the pure, jittable and vmappable solve -----------------------------------------
-def _solve(struct, schedule, method, settings, z0, fixed, tr, data):
-    Z = jnp.concatenate([d.Z for d in data])
-    floor = (1e-9 * jnp.sqrt(jnp.mean(Z * Z, axis=0)) + 1e-150) ** 2
-    stages = []
-    z, active = z0, jnp.array(True)
-    final = jnp.array(-1)
-    for s, (coupling, n_iter) in enumerate(schedule):
-        out = run_stage(struct, coupling, method, settings, n_iter, z, fixed, tr, data, floor, active)
-        usable = active & (out.status != DIVERGED)
-        z = jnp.where(usable, out.z, z)
-        final = jnp.where(usable, s, final)
-        active = usable & (out.status != SINGULAR)
-        stages.append(out)
-
-    theta = tr.theta(struct.kinds, z)
-    ny, nf = len(struct.model.outputs), struct.n_free
-
-    def branch(s):
-        def at_stage(_):
-            coupling = schedule[s][0]
-            R = stages[s].R
-            es, _ = residuals(struct, coupling, theta, fixed, data)
-            return information(struct, coupling, theta, fixed, data, R), R, es
-        return at_stage
-
-    def nothing(_):
-        es, _ = residuals(struct, schedule[0][0], theta, fixed, data)
-        return jnp.full((nf, nf), jnp.nan), noise_covariance(struct, es, floor), es
-
-    branches = [nothing] + [branch(s) for s in range(len(schedule))]
-    Mfi, R, es = jax.lax.switch(final + 1, branches, None)
-    cov = covariance(Mfi)
-    return dict(theta=theta, final=final, information=Mfi, cov=cov, R=R, residuals=es, stages=stages)
-
-
-_solve_jit = eqx.filter_jit(_solve)
-
-
-@eqx.filter_jit
-def _solve_batch(struct, schedule, method, settings, z0, fixed, tr, data):
-    def one(z, t, d):
-        return _solve(struct, schedule, method, settings, z, fixed, t, d)
-
-    return jax.vmap(one)(z0, tr, data)
-
-
 # -- setting up ----------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class _Setup:
-    struct: Structure
-    schedule: tuple
+class Setup:
+    """A checked estimation problem: the static part and the arrays of the program."""
+
+    problem: Problem
+    schedule: tuple  # ((Coupling, iterations), ...) as given
     method: str
     settings: Settings
     maneuvers: tuple
     start: dict  # free name (qualified for per-maneuver) -> start value
-    maneuver_free: tuple  # qualified names of the free per-maneuver parameters
     maneuver_values: dict  # maneuver -> per-maneuver parameter -> start value
     z0: jax.Array
     fixed_values: jax.Array
     tr: Transform
+
+    @property
+    def capacity(self) -> int:
+        return history_capacity(self.schedule)
+
+    def schedule_data(self) -> ScheduleData:
+        return schedule_data(self.schedule, len(self.problem.model.states))
+
+
+def _bucket(n: int, least: int) -> int:
+    """The smallest power of two >= n and >= least: few shapes, so few compiles."""
+    return max(least, 1 << max(n - 1, 0).bit_length())
+
+
+def history_capacity(schedule) -> int:
+    return _bucket(sum(n + 1 for _, n in schedule), 64)
+
+
+def schedule_data(schedule, n_states: int) -> ScheduleData:
+    """The schedule as arrays, padded to a bucket of stages (padding stages never run)."""
+    S = _bucket(len(schedule), 4)
+    KO = np.ones((S, n_states, n_states))
+    iters = np.zeros(S, dtype=np.int64)
+    for s, (c, n) in enumerate(schedule):
+        KO[s], iters[s] = c.KO, n
+    return ScheduleData(jnp.asarray(KO), jnp.asarray(iters), jnp.asarray(len(schedule)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,31 +132,53 @@ def resolve_schedule(model: Model, schedule, maneuvers: Sequence[Maneuver], max_
         out.append((coupling, int(n)))
     if not out:
         raise ValueError("schedule: needs at least one (coupling, iterations) stage")
+    total = sum(n + 1 for _, n in out)
+    if total > MAX_HISTORY:
+        raise ValueError(
+            f"schedule: {total - len(out)} iterations in all; at most {MAX_HISTORY - len(out)} can be "
+            "recorded (an output error estimation converges in tens)"
+        )
     return tuple(out)
 
 
-def _setup(model, maneuvers, o: _Options) -> tuple[_Setup, list]:
-    if not isinstance(model, Model):
-        raise TypeError(f"model: expected a ped_jax.Model, got {type(model).__name__}")
-    maneuvers = _as_maneuvers(maneuvers)
-    names = model.parameter_names
-    start = dict(o.start or {})
-    for n, v in start.items():
-        if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(float(v)):
-            raise ValueError(f"start[{n!r}]: expected a finite number, got {v!r}")
-    fixed = [o.fixed] if isinstance(o.fixed, str) else list(o.fixed or ())
+def _start_value(name: str, v) -> float:
+    """A start value: a real, finite number (a Python, NumPy or JAX scalar)."""
+    if isinstance(v, bool) or np.ndim(v) != 0 or np.iscomplexobj(v):
+        raise ValueError(f"start[{name!r}]: expected a finite number, got {v!r}")
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"start[{name!r}]: expected a finite number, got {v!r}") from None
+    if not math.isfinite(x):
+        raise ValueError(f"start[{name!r}]: expected a finite number, got {v!r}")
+    return x
+
+
+def _check_options(o: _Options) -> None:
     if o.method not in SOLVERS:
         raise ValueError(f"method: {o.method!r} is not one of {list(SOLVERS)}")
     if o.covariance not in _COVARIANCES:
         raise ValueError(f"covariance: {o.covariance!r} is not one of {list(_COVARIANCES)}")
     mi = o.max_iterations
-    if isinstance(mi, bool) or not isinstance(mi, int) or mi < 1:
+    if isinstance(mi, bool) or not isinstance(mi, (int, np.integer)) or mi < 1:
         raise ValueError(f"max_iterations: must be an integer >= 1, got {mi!r}")
-    if not 0 < float(o.rtol) < 1:
-        raise ValueError(f"rtol: must be in (0, 1), got {o.rtol}")
+    if isinstance(o.rtol, bool) or not isinstance(o.rtol, (int, float, np.floating)) or not 0 < float(o.rtol) < 1:
+        raise ValueError(f"rtol: must be a number in (0, 1), got {o.rtol!r}")
     check_method(o.integrator)
     check_jacobian(o.jacobian)
-    sched = resolve_schedule(model, o.schedule, maneuvers, mi)
+
+
+def _setup(model, maneuvers, o: _Options) -> tuple[Setup, list]:
+    if not isinstance(model, Model):
+        raise TypeError(f"model: expected a ped_jax.Model, got {type(model).__name__}")
+    maneuvers = _as_maneuvers(maneuvers)
+    names = model.parameter_names
+    if o.start is not None and not isinstance(o.start, Mapping):
+        raise TypeError(f"start: expected a mapping name -> value, got {type(o.start).__name__}")
+    start = {n: _start_value(n, v) for n, v in dict(o.start or {}).items()}
+    fixed = [o.fixed] if isinstance(o.fixed, str) else list(o.fixed or ())
+    _check_options(o)
+    sched = resolve_schedule(model, o.schedule, maneuvers, int(o.max_iterations))
     data = prepare(model, maneuvers, o.divergence_factor)
 
     free = tuple(n for n in names if model.parameters[n].free and n not in fixed)
@@ -196,21 +195,35 @@ def _setup(model, maneuvers, o: _Options) -> tuple[_Setup, list]:
                 )
     if not free and not lay.free:
         raise ValueError("fixed: every parameter is fixed; nothing to estimate")
-    values = {**model.default_params(), **{k: float(v) for k, v in start.items() if k in names}}
-    struct = Structure(model, id(model), free, fixed_names, transform_kinds(model, free) + (0,) * len(lay.free),
-                       o.integrator, o.covariance, len(lay.free), bool(o.R_per_maneuver))
+    values = {**model.default_params(), **{k: v for k, v in start.items() if k in names}}
+    problem = Problem(model, model.structure_key, free, fixed_names,
+                      transform_kinds(model, free) + (0,) * len(lay.free), o.integrator, o.covariance,
+                      len(lay.free), bool(o.R_per_maneuver), maneuver_free=lay.free)
     theta0 = np.concatenate([np.array([values[n] for n in free], dtype=np.float64), lay.start])
-    tr, z0 = make_transform(model, free, theta0, lay.scale)
+    tr, z0 = make_transform(model, free, theta0, lay.scale, lay.free)
     if o.jacobian == "structured":
-        struct = dataclasses.replace(struct, jacobian="structured", sparsity=make_sparsity(
-            struct, theta0[:len(free)], [values[n] for n in fixed_names], data))
-    setup = _Setup(
-        struct=struct, schedule=sched, method=o.method, settings=Settings(rtol=float(o.rtol)),
+        problem = dataclasses.replace(problem, jacobian="structured", sparsity=make_sparsity(problem, data))
+    setup = Setup(
+        problem=problem, schedule=sched, method=o.method,
+        settings=Settings(rtol=jnp.asarray(float(o.rtol)), cost_tol=jnp.asarray(1e-10)),
         maneuvers=maneuvers, start=dict(zip(free + lay.free, theta0.tolist())),
-        maneuver_free=lay.free, maneuver_values=lay.values, z0=z0,
+        maneuver_values=lay.values, z0=z0,
         fixed_values=jnp.asarray([values[n] for n in fixed_names], dtype=jnp.float64), tr=tr,
     )
     return setup, data
+
+
+def run_setup(setup: Setup, data) -> EstimationResult:
+    """The compiled program on a checked problem, and its result."""
+    settings = dataclasses.replace(setup.settings, progress=logger.isEnabledFor(logging.INFO))
+    PROGRESS_LABELS[:] = [c.label for c, _ in setup.schedule]
+    out = solve_jit(setup.problem, setup.method, setup.capacity, settings, setup.schedule_data(),
+                    setup.z0, setup.fixed_values, setup.tr, data)
+    result = to_result(setup, jax.tree_util.tree_map(np.asarray, out), data)
+    logger.info("%s after %d iterations (%s)", result.status.value, result.iterations, result.coupling)
+    if result.fallback:
+        logger.warning("fallback: %s", result.fallback)
+    return result
 
 
 def estimate(
@@ -272,16 +285,7 @@ def estimate(
     o = _Options(start, fixed, schedule, method, covariance, integrator, max_iterations, rtol,
                  divergence_factor, initial_states, output_biases, state_biases, R_per_maneuver,
                  jacobian)
-    setup, data = _setup(model, maneuvers, o)
-    settings = dataclasses.replace(setup.settings, progress=logger.isEnabledFor(logging.INFO))
-    out = _solve_jit(setup.struct, setup.schedule, setup.method, settings,
-                     setup.z0, setup.fixed_values, setup.tr, data)
-    out = jax.tree_util.tree_map(np.asarray, out)
-    result = _to_result(setup, out, data)
-    logger.info("%s after %d iterations (%s)", result.status.value, result.iterations, result.coupling)
-    if result.fallback:
-        logger.warning("fallback: %s", result.fallback)
-    return result
+    return run_setup(*_setup(model, maneuvers, o))
 
 
 def estimate_batch(
@@ -316,142 +320,14 @@ def estimate_batch(
                  divergence_factor, initial_states, output_biases, state_biases, False, jacobian)
     setups, datas = zip(*(_setup(model, [m], o) for m in ms))
     s0 = setups[0]
-    if s0.struct.sparsity is not None:  # one static sparsity for all: the union of the probes
-        sp = s0.struct.sparsity
-        for s in setups[1:]:
-            sp = sp.union(s.struct.sparsity)
-        s0 = dataclasses.replace(s0, struct=dataclasses.replace(s0.struct, sparsity=sp))
     stack = lambda *a: jnp.stack(a)  # noqa: E731
     z0 = jnp.stack([s.z0 for s in setups])
     tr = jax.tree_util.tree_map(stack, *[s.tr for s in setups])
     data = [jax.tree_util.tree_map(stack, *[d[0] for d in datas])]
-    out = _solve_batch(s0.struct, s0.schedule, s0.method, s0.settings, z0, s0.fixed_values, tr, data)
+    out = solve_batch(s0.problem, s0.method, s0.capacity, s0.settings, s0.schedule_data(),
+                      z0, s0.fixed_values, tr, data)
     out = jax.tree_util.tree_map(np.asarray, out)
     return [
-        _to_result(s, jax.tree_util.tree_map(lambda a: a[b], out), d)
+        to_result(s, jax.tree_util.tree_map(lambda a: a[b], out), d)
         for b, (s, d) in enumerate(zip(setups, datas))
     ]
-
-
-# -- results ---------------------------------------------------------------------------
-def _to_result(setup: _Setup, out: dict, data) -> EstimationResult:
-    struct, model = setup.struct, setup.struct.model
-    free, nf = struct.free + setup.maneuver_free, struct.n_free
-    theta = out["theta"]
-    params = dict(zip(struct.fixed, np.asarray(setup.fixed_values).tolist()))
-    params.update(dict(zip(free, theta.tolist())))
-    maneuver_params = {
-        m: {n: params.get(qualified(n, m), v) for n, v in vals.items()}
-        for m, vals in setup.maneuver_values.items()
-    }
-    params = {n: params[n] for n in model.parameter_names}
-
-    # History across stages: row 0 = start, then each accepted iteration.
-    it, st, cp, cost, detR, step = [], [], [], [], [], []
-    hist_theta = []
-    records = []
-    fallback, divergence = None, None
-    final = int(out["final"])
-    k = 0
-    for s, ((coupling, n_iter), so) in enumerate(zip(setup.schedule, out["stages"])):
-        code = int(so.status)
-        rows = int(np.sum(np.isfinite(so.cost)))
-        for r in range(rows):
-            k += r > 0  # a stage's row 0 re-evaluates its start under the new coupling
-            it.append(k)
-            st.append(s)
-            cp.append(coupling.label)
-            cost.append(so.cost[r])
-            detR.append(so.det_R[r])
-            step.append(so.step_norm[r])
-            hist_theta.append(so.theta[r])
-        if code == SKIPPED:
-            status, msg = "skipped", "not run: an earlier stage diverged or was singular"
-        else:
-            status = _CODE[code].value
-            msg = _CODE[code].message
-            if code == DIVERGED:
-                where = _where(model, setup.maneuvers, data, so)
-                msg = f"diverged: {where['text']}"
-                if divergence is None or s > final:
-                    divergence = {**where, "stage": s, "coupling": coupling.label}
-                if s > 0 and final >= 0:
-                    fallback = (
-                        f"stage {s} ({coupling.label}) diverged ({where['text']}); estimates are "
-                        f"from stage {final} ({setup.schedule[final][0].label})"
-                    )
-        records.append(StageRecord(coupling.label, coupling.group_names, n_iter,
-                                   int(so.iterations) if code != SKIPPED else 0, status, msg))
-    it_arr = np.array(it, dtype=int)
-    history = History(
-        iteration=it_arr, stage=np.array(st, dtype=int), coupling=tuple(cp),
-        cost=np.array(cost), det_R=np.array(detR), step_norm=np.array(step),
-        params={n: np.array([h[i] for h in hist_theta]) for i, n in enumerate(free)},
-    )
-
-    Mfi, cov = out["information"], out["cov"]
-    singular = _singular(free, Mfi) if final >= 0 else []
-    status, message = _final_status(records, final, singular)
-    std = np.sqrt(np.maximum(np.diag(cov), 0.0)) if final >= 0 else np.full(nf, np.nan)
-    if singular:  # CR bounds of the identifiable parameters only
-        keep = np.flatnonzero(~np.isin(np.array(free), singular))
-        cov = np.full((nf, nf), np.nan)
-        if keep.size:
-            cov[np.ix_(keep, keep)] = np.asarray(covariance(jnp.asarray(Mfi[np.ix_(keep, keep)])))
-        std = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(std, std)
-        rel = 100.0 * std / np.abs(theta)
-    np.fill_diagonal(corr, 1.0)
-
-    e = [np.asarray(x) for x in out["residuals"]]
-    yhat = [np.asarray(d.Z) - x for d, x in zip(data, e)]
-    n_model = len(struct.free)
-    maneuver_std = {m: {} for m in setup.maneuver_values}
-    for q, sd in zip(setup.maneuver_free, std[n_model:]):
-        name, m = q[:-1].split("[", 1)
-        maneuver_std[m][name] = float(sd)
-    R = np.asarray(out["R"])
-    return EstimationResult(
-        model=model.name, free=struct.free, fixed=struct.fixed, params=params,
-        start={n: setup.start[n] for n in struct.free},
-        std=dict(zip(struct.free, std[:n_model].tolist())),
-        rel_std_pct=dict(zip(struct.free, rel[:n_model].tolist())),
-        maneuver_free=setup.maneuver_free, maneuver_params=maneuver_params, maneuver_std=maneuver_std,
-        correlation=corr, information=Mfi, R=R if struct.R_per_maneuver else R[0], outputs=model.outputs,
-        maneuvers=tuple(m.name for m in setup.maneuvers), residuals=tuple(e),
-        model_outputs=tuple(yhat), iterations=int(k), history=history,
-        stages=tuple(records),
-        coupling=setup.schedule[final][0].label if final >= 0 else "none",
-        status=status, message=message, fallback=fallback, divergence=divergence,
-    )
-
-
-def _where(model, maneuvers, data, so) -> dict:
-    """Maneuver, time and state of the first diverged maneuver of a stage."""
-    idx = np.flatnonzero(so.div_maneuver)
-    m = int(idx[0]) if idx.size else 0
-    sample = int(so.div_sample[m])
-    t = float(data[m].t0 + sample * data[m].h)
-    return describe_divergence(model, maneuvers[m].name, t, sample, int(so.div_state[m]))
-
-
-def _singular(free, M) -> list[str]:
-    """Free parameters involved in a (near) singular information matrix."""
-    d = np.sqrt(np.clip(np.diag(M), 0, None))
-    if not np.all(np.isfinite(M)):
-        return list(free)
-    zero = [free[i] for i in np.flatnonzero(d <= 0)]
-    s = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
-    w, V = np.linalg.eigh(M * np.outer(s, s))
-    small = w < SINGULAR_RCOND * max(w.max(), 1e-300)
-    involved = {free[i] for j in np.flatnonzero(small) for i in np.flatnonzero(np.abs(V[:, j]) > 0.2)}
-    return sorted(set(zero) | involved, key=free.index)
-
-
-def _final_status(records, final, singular):
-    if final < 0:
-        return Status.DIVERGED, f"{records[0].message}; no estimation was possible"
-    if singular:
-        return Status.SINGULAR, f"{Status.SINGULAR.message}: {', '.join(singular)}"
-    return Status(records[final].status), records[final].message

@@ -9,6 +9,7 @@ there: no overflow, no NaN, and the first divergent sample and state are kept.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -16,7 +17,6 @@ import jax.numpy as jnp
 
 from ._types import Array, Bool, Float, Int
 
-METHODS = ("rk4", "rk2", "euler")
 OVERFLOW = 1e30  # |x| beyond this is overflow, whatever the limits
 
 
@@ -28,18 +28,84 @@ class Divergence(eqx.Module):
     state: Int[Array, ""]
 
 
-def _step(method: str, f: Callable, x, h, u0, u1, y0, y1):
-    if method == "euler":
-        return x + h * f(x, y0, u0)
-    um, ym = 0.5 * (u0 + u1), 0.5 * (y0 + y1)
-    if method == "rk2":
-        k1 = f(x, y0, u0)
-        return x + h * f(x + 0.5 * h * k1, ym, um)
-    k1 = f(x, y0, u0)
-    k2 = f(x + 0.5 * h * k1, ym, um)
-    k3 = f(x + 0.5 * h * k2, ym, um)
-    k4 = f(x + h * k3, y1, u1)
-    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+class Tableau(NamedTuple):
+    """An explicit Runge-Kutta tableau whose stage i uses only the slope of stage i-1.
+
+    ``a[i]`` multiplies k_{i-1} in stage i (``a[0]`` is unused), and ``c`` is the
+    stage's node in the step.  The step is x + (h/den)·Σ b_num[i]·k_i, written with
+    integer weights so that the sums round as the textbook formulas do.
+    """
+
+    c: tuple[float, ...]
+    a: tuple[float, ...]
+    b_num: tuple[int, ...]
+    den: float
+
+
+TABLEAUS = {
+    "euler": Tableau((0.0,), (0.0,), (1,), 1.0),
+    "rk2": Tableau((0.0, 0.5), (0.0, 0.5), (0, 1), 1.0),  # explicit midpoint
+    "rk4": Tableau((0.0, 0.5, 0.5, 1.0), (0.0, 0.5, 0.5, 1.0), (1, 2, 2, 1), 6.0),
+}
+METHODS = tuple(TABLEAUS)
+
+
+def rk_step(tableau: Tableau, f: Callable, x, h):
+    """One step of ``x' = f(x, c)``; ``c`` is the (static) node of the stage in [0, 1]."""
+    ks, k = [], None
+    for i, c in enumerate(tableau.c):
+        xi = x if i == 0 else (x + h * k if tableau.a[i] == 1.0 else x + tableau.a[i] * h * k)
+        k = f(xi, c)
+        ks.append(k)
+    total = None
+    for w, k in zip(tableau.b_num, ks):
+        if w:
+            term = k if w == 1 else w * k
+            total = term if total is None else total + term
+    return x + (h / tableau.den) * total if tableau.den != 1.0 else x + h * total
+
+
+def rk_step_looped(tableau: Tableau, f: Callable, x, h, n_sub: int = 1):
+    """``n_sub`` steps of ``x' = f(x)`` in one ``fori_loop`` over their stages: f is traced once.
+
+    For large models (the truth simulator) whose compile time would grow with every
+    unrolled stage.  The slopes are summed with weights b = b_num/den.
+    """
+    ns = len(tableau.c)
+    a = jnp.asarray(tableau.a)
+    b = jnp.asarray(tableau.b_num, dtype=jnp.float64) / tableau.den
+
+    def stage(j, carry):
+        xs, acc, k, out = carry
+        i = j % ns
+        ki, aux = f(xs + a[i] * h * k)
+        out = jax.tree.map(lambda new, old: jnp.where(j == 0, new, old), (ki, aux), out)
+        acc = acc + b[i] * ki
+        last = i == ns - 1
+        xs = jnp.where(last, xs + h * acc, xs)
+        acc = jnp.where(last, 0.0, acc)
+        return xs, acc, ki, out
+
+    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(f, x))
+    init = (x, jnp.zeros_like(x), jnp.zeros_like(x), zeros)
+    x_next, _, _, first = jax.lax.fori_loop(0, ns * n_sub, stage, init)
+    return x_next, first
+
+
+def _at(c: float, v0, v1):
+    """A sampled signal, linear between samples, at node c of the interval."""
+    if c == 0.0:
+        return v0
+    if c == 1.0:
+        return v1
+    if c == 0.5:
+        return 0.5 * (v0 + v1)
+    return v0 + c * (v1 - v0)
+
+
+def integrator_step(method: str, f: Callable, x, h, u0, u1, y0, y1):
+    """One step of ``x' = f(x, y, u)`` with u and y linear over the sample interval."""
+    return rk_step(TABLEAUS[method], lambda xi, c: f(xi, _at(c, y0, y1), _at(c, u0, u1)), x, h)
 
 
 def integrate(
@@ -65,7 +131,7 @@ def integrate(
     def body(carry, xs):
         x, div, frozen = carry
         k, u0, u1, y0, y1 = xs
-        x_new = _step(method, f, x, h, u0, u1, y0, y1)
+        x_new = integrator_step(method, f, x, h, u0, u1, y0, y1)
         finite = jnp.isfinite(x_new)
         hard = ~finite | (jnp.abs(x_new) > OVERFLOW)
         ratio = jnp.maximum(jnp.abs(x_new) / limits, jnp.abs(x_new - y1) / runaway)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import equinox as eqx
@@ -12,6 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._maneuver import real_number
+from ._fingerprint import fields_except, fingerprint
 from ._types import InputVector, Params, StateVector
 
 
@@ -22,14 +24,26 @@ class Parameter(eqx.Module):
     free: bool = eqx.field(default=True, static=True)
     bounds: tuple[float, float] = eqx.field(default=(-math.inf, math.inf), static=True)
 
+    def __init__(self, value: float, free: bool = True, bounds: tuple[float, float] = (-math.inf, math.inf)):
+        self.value = real_number("parameter value", value)
+        if not isinstance(free, (bool, np.bool_)):
+            raise TypeError(f"parameter free: expected True or False, got {free!r}")
+        self.free = bool(free)
+        self.bounds = _bounds(bounds)
+
     def __check_init__(self):
-        lo, hi = self.bounds
-        if not math.isfinite(self.value):
-            raise ValueError(f"parameter value {self.value!r} is not finite")
-        if not lo < hi:
-            raise ValueError(f"parameter bounds {self.bounds} need lower < upper")
-        if not lo < self.value < hi:
+        if not self.bounds[0] < self.value < self.bounds[1]:
             raise ValueError(f"parameter value {self.value} is not inside its bounds {self.bounds}")
+
+
+def _bounds(bounds) -> tuple[float, float]:
+    if isinstance(bounds, (str, bytes)) or not isinstance(bounds, Sequence) or len(bounds) != 2:
+        raise ValueError(f"parameter bounds: expected (lower, upper), got {bounds!r}")
+    lo, hi = (real_number(f"parameter bounds: the {what} bound", v, finite=False)
+              for what, v in zip(("lower", "upper"), bounds))
+    if not lo < hi:  # also refuses NaN
+        raise ValueError(f"parameter bounds {(lo, hi)} need lower < upper")
+    return lo, hi
 
 
 def _as_parameter(name: str, spec) -> Parameter:
@@ -37,8 +51,8 @@ def _as_parameter(name: str, spec) -> Parameter:
         if isinstance(spec, Parameter):
             return spec
         if isinstance(spec, (tuple, list)) and len(spec) == 2 and isinstance(spec[1], (tuple, list)):
-            return Parameter(float(spec[0]), True, (float(spec[1][0]), float(spec[1][1])))
-        return Parameter(float(spec))
+            return Parameter(spec[0], True, spec[1])
+        return Parameter(spec)
     except (TypeError, ValueError) as err:
         raise type(err)(f"parameters[{name!r}]: {err}") from None
 
@@ -72,6 +86,13 @@ class Model(eqx.Module):
             measured by the channel of the same name, where the maneuver has one.
         state_limits: state -> |x| above which the simulation counts as diverged.
         name: a label for reports.
+        key: optional, any hashable value that identifies the model *equations*: two
+            models with equal keys (and names of states, inputs, outputs and
+            parameters) share compiled programs.  By default the key is a
+            fingerprint of ``state_fn`` and ``output_fn`` -- their code and every
+            value they close over or read -- so a model rebuilt identically compiles
+            once per process.  Give a key when the fingerprint cannot see a change
+            (e.g. functions that read mutable state) or to skip the fingerprinting.
     """
 
     states: tuple[str, ...] = eqx.field(static=True)
@@ -83,6 +104,7 @@ class Model(eqx.Module):
     measured_states: dict[str, str] = eqx.field(static=True)
     state_limits: dict[str, float] = eqx.field(static=True)
     name: str = eqx.field(static=True)
+    key: Any = eqx.field(static=True, default=None)
 
     def __init__(
         self,
@@ -95,6 +117,7 @@ class Model(eqx.Module):
         measured_states: Mapping[str, str] | None = None,
         state_limits: Mapping[str, float] | None = None,
         name: str = "model",
+        key: Any = None,
     ):
         self.states = _names("states", states)
         self.inputs = _names("inputs", inputs, allow_empty=True)
@@ -109,28 +132,47 @@ class Model(eqx.Module):
             raise TypeError("parameters: expected a mapping name -> value or Parameter")
         _names("parameters", list(parameters), allow_empty=True)
         self.parameters = {k: _as_parameter(k, v) for k, v in parameters.items()}
-        ms = dict(measured_states or {})
+        ms = _by_state("measured_states", measured_states, self.states)
         for s, ch in ms.items():
-            if s not in self.states:
-                raise ValueError(f"measured_states: unknown state {s!r}; states are {list(self.states)}")
             if not isinstance(ch, str):
                 raise TypeError(f"measured_states[{s!r}]: channel name must be a string")
         self.measured_states = ms
         lim = {}
-        for s, v in dict(state_limits or {}).items():
-            if s not in self.states:
-                raise ValueError(f"state_limits: unknown state {s!r}; states are {list(self.states)}")
+        for s, v in _by_state("state_limits", state_limits, self.states).items():
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise TypeError(f"state_limits[{s!r}]: expected a number, got {v!r}")
             if not float(v) > 0:
                 raise ValueError(f"state_limits[{s!r}]: must be > 0, got {v}")
             lim[s] = float(v)
         self.state_limits = lim
         self.name = str(name)
+        if key is not None:
+            try:
+                hash(key)
+            except TypeError:
+                raise TypeError(f"key: must be hashable, got {type(key).__name__}") from None
+        self.key = key
         self._check_shapes()
 
     # -- structure -----------------------------------------------------------------
     @property
     def parameter_names(self) -> tuple[str, ...]:
         return tuple(self.parameters)
+
+    @property
+    def structure_key(self) -> Hashable:
+        """What determines the compiled programs of this model: never its ``id``.
+
+        The names, and the user's ``key`` or else the fingerprint of the model's
+        equations (:mod:`ped_jax._fingerprint`).  Parameter values, bounds, limits,
+        the measured-state map and the label are data, not structure.
+        """
+        names = (type(self).__qualname__, self.states, self.inputs, self.outputs, self.parameter_names)
+        return names + (("key", self.key) if self.key is not None else ("fingerprint", fingerprint(self)),)
+
+    def __ped_jax_fingerprint__(self):
+        # Structure only: what the hook omits enters the programs as data.
+        return fields_except(self, "parameters", "measured_states", "state_limits", "name", "key")
 
     def default_params(self) -> dict[str, float]:
         return {k: p.value for k, p in self.parameters.items()}
@@ -150,17 +192,22 @@ class Model(eqx.Module):
         """The maneuver channel that measures ``state`` (by default, its own name)."""
         return self.measured_states.get(state, state)
 
-    def derivative(self, x, y, u, p, masks: np.ndarray | None):
-        """x' = f(KO∘x + KOI∘y, u, p), evaluated once per coupling group.
+    # KO as data costs this model nothing extra, so it needs no coupled shortcut.
+    cheap_coupling = False
 
-        ``masks`` is the (n_groups, n_states) group membership (None: coupled).
+    def derivative(self, x, y, u, p, KO=None):
+        """x' = f(KO∘x + KOI∘y, u, p): row i of f at state i's own mixed vector.
+
+        ``KO`` is the (n_states, n_states) 0/1 array of the coupling (data, not
+        structure: one compiled program serves every coupling); None is coupled.
+        Row i of KO says which integrated states state i's equation sees; the
+        others are the measured ones (KOI = 1 - KO).
         """
-        if masks is None or masks.shape[0] == 1:
+        if KO is None:
             return self.state_fn(x, u, p)
-        m = jnp.asarray(masks)
-        mixed = jnp.where(m > 0, x, y)
+        mixed = jnp.where(KO > 0, x[None, :], y[None, :])
         rows = jax.vmap(lambda xm: jnp.asarray(self.state_fn(xm, u, p)))(mixed)
-        return jnp.sum(m * rows, axis=0)
+        return jnp.diagonal(rows)
 
     def _check_shapes(self) -> None:
         nx, nu, ny = len(self.states), len(self.inputs), len(self.outputs)
@@ -168,15 +215,55 @@ class Model(eqx.Module):
         u = jax.ShapeDtypeStruct((nu,), jnp.float64)
         p = {k: jax.ShapeDtypeStruct((), jnp.float64) for k in self.parameters}
         for field, fn, n in (("state_fn", self.state_fn, nx), ("output_fn", self.output_fn, ny)):
-            try:
-                out = jax.eval_shape(lambda x, u, p: jnp.asarray(fn(x, u, p)), x, u, p)
-            except KeyError as err:
-                raise ValueError(f"{field}: uses parameter {err} which is not in parameters") from None
+            what = "states" if field == "state_fn" else "outputs"
+            out = _trace(field, fn, x, u, p)
+            if not isinstance(out, jax.ShapeDtypeStruct):
+                kind = "None" if out is None else type(out).__name__
+                raise TypeError(f"{field}: must return a JAX array of shape ({n},) for the {n} {what}, "
+                                f"got {kind} (use jnp.stack or jnp.array)")
             if out.shape != (n,):
-                what = "states" if field == "state_fn" else "outputs"
                 raise ValueError(
                     f"{field}: returns shape {out.shape}, expected ({n},) for the {n} {what}"
                 )
+            if jnp.issubdtype(out.dtype, jnp.complexfloating):
+                raise TypeError(f"{field}: returns complex values ({out.dtype}); the model must be real")
+
+
+class _ModelFunctionError(ValueError):
+    """An error already worded for the user, raised while a model function is traced."""
+
+
+def _by_state(field: str, mapping, states) -> dict:
+    if mapping is None:
+        return {}
+    if not isinstance(mapping, Mapping):
+        raise TypeError(f"{field}: expected a mapping state name -> value, got {type(mapping).__name__}")
+    for s in mapping:
+        if s not in states:
+            raise ValueError(f"{field}: unknown state {s!r}; states are {list(states)}")
+    return dict(mapping)
+
+
+def _trace(field: str, fn, x, u, p):
+    """The output shape of ``fn(x, u, p)``; errors in the user's function say which one and why."""
+    try:
+        return jax.eval_shape(fn, x, u, p)
+    except _ModelFunctionError as err:
+        raise ValueError(str(err)) from None
+    except KeyError as err:
+        raise ValueError(f"{field}: uses parameter {err} which is not in parameters") from None
+    except jax.errors.TracerArrayConversionError:
+        raise TypeError(f"{field}: must be pure JAX: it converts a traced value to a NumPy array "
+                        "(use jax.numpy, not numpy, on x, u and p)") from None
+    except jax.errors.ConcretizationTypeError:
+        raise TypeError(f"{field}: must be traceable by JAX: it needs a concrete value of a traced x, u "
+                        "or p (a Python if/while/bool()/int() on it?); use jnp.where or jax.lax.cond") from None
+    except Exception as err:  # noqa: BLE001  (user code: say where it failed)
+        msg = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        raise ValueError(
+            f"{field}: failed when called as {field}(x, u, p) with x of shape {x.shape}, u of shape "
+            f"{u.shape} and p the parameters {list(p)}: {type(err).__name__}: {msg}"
+        ) from None
 
 
 _Entry = float | int | str
@@ -186,15 +273,19 @@ def _matrix_fn(field: str, spec, shape: tuple[int, int], params: Sequence[str]):
     """A function p -> matrix, from a callable or nested entries (numbers / names)."""
     if spec is None:
         return None
+    size = f"{shape[0]}x{shape[1]}"
     if callable(spec):
-        return lambda p: jnp.asarray(spec(p), dtype=jnp.float64).reshape(shape)
-    rows = [list(r) for r in spec]
+        return _matrix_call(field, spec, shape)
+    rows = _rows(field, spec, size)
     if len(rows) != shape[0] or any(len(r) != shape[1] for r in rows):
-        raise ValueError(f"{field}: expected a {shape[0]}x{shape[1]} matrix of numbers or names")
-    for r in rows:
-        for e in r:
-            if isinstance(e, str) and e.lstrip("-") not in params:
-                raise ValueError(f"{field}: entry {e!r} is not a parameter name")
+        raise ValueError(f"{field}: expected a {size} matrix of numbers or names")
+    for i, r in enumerate(rows):
+        for j, e in enumerate(r):
+            if isinstance(e, str):
+                if (e[1:] if e.startswith("-") else e) not in params:
+                    raise ValueError(f"{field}: entry {e!r} is not a parameter name")
+            else:
+                r[j] = real_number(f"{field}[{i}][{j}]", e)
 
     def build(p):
         def val(e):
@@ -205,6 +296,35 @@ def _matrix_fn(field: str, spec, shape: tuple[int, int], params: Sequence[str]):
         return jnp.stack([jnp.stack([jnp.asarray(val(e), jnp.float64) for e in r]) for r in rows])
 
     return build
+
+
+def _rows(field: str, spec, size: str) -> list[list]:
+    def iterable(v):
+        return not isinstance(v, (str, bytes)) and isinstance(v, Iterable)
+
+    if not iterable(spec) or not all(iterable(r) for r in spec):
+        raise TypeError(f"{field}: expected a {size} matrix (nested lists of numbers or parameter names) "
+                        f"or a callable p -> matrix, got {spec!r}")
+    return [list(r) for r in spec]
+
+
+def _matrix_call(field: str, spec, shape: tuple[int, int]):
+    def call(p):
+        out = spec(p)
+        try:
+            m = jnp.asarray(out)
+        except (TypeError, ValueError):
+            m = None
+        if m is None or jnp.iscomplexobj(m):
+            got = type(out).__name__ if m is None else "complex values"
+            raise _ModelFunctionError(f"{field}: the callable must return a real {shape[0]}x{shape[1]} "
+                                      f"array, got {got}")
+        if m.size != shape[0] * shape[1]:
+            raise _ModelFunctionError(f"{field}: the callable returns shape {m.shape} ({m.size} entries), "
+                                      f"expected a {shape[0]}x{shape[1]} matrix")
+        return m.astype(jnp.float64).reshape(shape)
+
+    return call
 
 
 class LinearModel(Model):
@@ -234,10 +354,13 @@ class LinearModel(Model):
         measured_states: Mapping[str, str] | None = None,
         state_limits: Mapping[str, float] | None = None,
         name: str = "linear model",
+        key: Any = None,
     ):
         states = _names("states", states)
         inputs = _names("inputs", inputs, allow_empty=True)
         outputs = _names("outputs", outputs)
+        if not isinstance(parameters, Mapping):
+            raise TypeError("parameters: expected a mapping name -> value or Parameter")
         names = tuple(parameters)
         nx, nu, ny = len(states), len(inputs), len(outputs)
         self.F = _matrix_fn("F", F, (nx, nx), names)
@@ -254,17 +377,19 @@ class LinearModel(Model):
             self.H = _matrix_fn("H", H, (ny, nx), names)
         self.D = _matrix_fn("D", D, (ny, nu), names) if (D is not None and nu) else None
 
+        F_, G_, H_, D_ = self.F, self.G, self.H, self.D  # closures over these, not self
+
         def state_fn(x, u, p):
-            xdot = self.F(p) @ x
-            return xdot + self.G(p) @ u if self.G is not None else xdot
+            xdot = F_(p) @ x
+            return xdot + G_(p) @ u if G_ is not None else xdot
 
         def output_fn(x, u, p):
-            y = self.H(p) @ x
-            return y + self.D(p) @ u if self.D is not None else y
+            y = H_(p) @ x
+            return y + D_(p) @ u if D_ is not None else y
 
         super().__init__(
             states, inputs, outputs, state_fn, output_fn, parameters,
-            measured_states, state_limits, name,
+            measured_states, state_limits, name, key,
         )
 
     def matrices(self, params: Mapping[str, float] | None = None):
@@ -276,11 +401,12 @@ class LinearModel(Model):
         D = self.D(p) if self.D is not None else jnp.zeros((ny, nu))
         return tuple(np.asarray(m) for m in (self.F(p), G, self.H(p), D))
 
-    def derivative(self, x, y, u, p, masks: np.ndarray | None):
+    cheap_coupling = True
+
+    def derivative(self, x, y, u, p, KO=None):
         """F∘KO x + F∘KOI y + G u (the paper's Eq. 3)."""
-        if masks is None or masks.shape[0] == 1:
+        if KO is None:
             return self.state_fn(x, u, p)
-        KO = jnp.asarray(masks.T @ masks)
         F = self.F(p)
         xdot = (F * KO) @ x + (F * (1.0 - KO)) @ y
         return xdot + self.G(p) @ u if self.G is not None else xdot

@@ -1,16 +1,20 @@
 """The output error method: optimistix steps on θ, relaxed R between them.
 
-One OEM iteration evaluates the model at the next point, sets R = (1/N) Σ e eᵀ
-there, and lets the optimistix solver take its step with residuals weighted by
-R^-1/2.  The solver (Gauss-Newton or Levenberg-Marquardt) is optimistix's, the
-Jacobian is forward mode through the scan (``jax.linearize``), and the whole
-stage runs inside one ``lax.while_loop``, so it is jittable and vmappable.
+One OEM iteration simulates the model once at the solver's next point, with its
+Jacobian (forward mode, :mod:`ped_jax._jacobian`), sets R = (1/N) Σ e eᵀ from
+those residuals, and lets the optimistix solver (Gauss-Newton or
+Levenberg-Marquardt) take its step on the residuals weighted by R^-1/2.  The
+solver sees the weighted residuals as the affine function r + J (z - z_k): exact
+at z_k, the only point where a step evaluates it, so optimistix does the solving
+without simulating the model a second time.
+
+The coupling KO, the iteration counts and the tolerances are data: one compiled
+stage serves every coupling and every schedule of a problem.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
 
 import equinox as eqx
 import jax
@@ -18,37 +22,41 @@ import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 
-from ._coupling import Coupling
-from ._problem import (
-    ManeuverData, Structure, Transform, noise_covariance, residuals, weighted, weighting,
-)
-from ._structured import jacobian_theta, structured_residual
+from ._jacobian import errors_and_jacobian
+from ._problem import Problem, Transform, noise_covariance, weighted, weighted_jacobian, weighting
+from ._status import CONVERGED, DIVERGED, MAX_ITERATIONS, SINGULAR, SKIPPED
 from ._types import Array, Bool, Float, Int
 
 logger = logging.getLogger("ped_jax")
 SOLVERS = ("gauss-newton", "levenberg-marquardt")
-
-# Stage status codes (mapped to ped_jax.Status by the results module).
-CONVERGED, MAX_ITERATIONS, DIVERGED, SINGULAR, SKIPPED = 0, 1, 2, 3, 4
 _OPTIONS = {"jac": "fwd"}
 _TAGS = frozenset()
 
 
 def make_solver(name: str):
-    """The optimistix least-squares solver for ``name``."""
+    """The optimistix least-squares solver for ``name``.
+
+    Its own tolerances are switched off (0): the OEM stops on its own rule, the
+    relative parameter change or the cost change, after each R relaxation.  The
+    steps solve the normal equations, i.e. with the information matrix JᵀJ as
+    the classical OEM does: Gauss-Newton by an SVD of JᵀJ (a pseudo-inverse, so an
+    unidentifiable direction takes no step), Levenberg-Marquardt by a Cholesky
+    factor of JᵀJ + λI.  For a tall J (thousands of residuals) that is 10-20x
+    cheaper than factorising J itself, and it matches it to 1e-12 on the estimates.
+    """
     if name == "gauss-newton":
-        return optx.GaussNewton(rtol=0.0, atol=0.0, linear_solver=lx.SVD())
+        return optx.GaussNewton(rtol=0.0, atol=0.0, linear_solver=lx.Normal(lx.SVD()))
     if name == "levenberg-marquardt":
-        return optx.LevenbergMarquardt(rtol=0.0, atol=0.0, linear_solver=lx.QR())
+        return optx.LevenbergMarquardt(rtol=0.0, atol=0.0, linear_solver=lx.Normal(lx.Cholesky()))
     raise ValueError(f"method: {name!r} is not one of {list(SOLVERS)}")
 
 
 class Settings(eqx.Module):
-    """Convergence settings of the OEM iterations."""
+    """Convergence settings of the OEM iterations (data, but for the static flags)."""
 
-    rtol: float = eqx.field(static=True, default=1e-6)
+    rtol: Float[Array, ""]
     """Converged when every free parameter changes by less than rtol relative."""
-    cost_tol: float = eqx.field(static=True, default=1e-10)
+    cost_tol: Float[Array, ""]
     """... or when the ML cost changes by less than cost_tol * (1 + |cost|)."""
     max_rejections: int = eqx.field(static=True, default=20)
     """Levenberg-Marquardt: rejected trial steps allowed on top of the iterations."""
@@ -56,20 +64,40 @@ class Settings(eqx.Module):
     """Log each iteration to the 'ped_jax' logger as it happens."""
 
 
-class StageOut(eqx.Module):
-    """What one coupling stage returns: arrays only (vmappable)."""
+class History(eqx.Module):
+    """Rows of accepted iterations across all stages, in a buffer of fixed capacity."""
+
+    theta: Float[Array, "H n"]
+    cost: Float[Array, " H"]
+    det_R: Float[Array, " H"]
+    step_norm: Float[Array, " H"]
+    stage: Int[Array, " H"]
+    rows: Int[Array, ""]
+
+
+class Divergences(eqx.Module):
+    """Per maneuver: diverged, first divergent sample, state (-1: an output)."""
+
+    maneuver: Bool[Array, " M"]
+    sample: Int[Array, " M"]
+    state: Int[Array, " M"]
+
+
+class StageState(eqx.Module):
+    """The carry of one stage's iteration loop."""
 
     z: Float[Array, " n"]
+    solver: object  # the arrays of optimistix's solver state
+    e_acc: list  # output errors at the last accepted point
+    J_acc: Float[Array, "n_res n"]  # the weighted dr/dθ there: the information matrix's factor
+    e_start: list  # output errors at the stage's first evaluation
     R: Float[Array, "M ny ny"]
+    k: Int[Array, ""]  # loop passes (LM: rejected trial steps included)
+    n_acc: Int[Array, ""]  # recorded rows of this stage
+    done: Bool[Array, ""]
     status: Int[Array, ""]
-    iterations: Int[Array, ""]
-    theta: Float[Array, "k n"]
-    cost: Float[Array, " k"]
-    det_R: Float[Array, " k"]
-    step_norm: Float[Array, " k"]
-    div_maneuver: Bool[Array, " M"]
-    div_sample: Int[Array, " M"]
-    div_state: Int[Array, " M"]
+    div: Divergences
+    history: History
 
 
 def ml_cost(es, W, R):
@@ -84,144 +112,137 @@ def mean_det(es, R):
     return jnp.exp(sum(e.shape[0] * jnp.linalg.slogdet(R[m])[1] for m, e in enumerate(es)) / N)
 
 
-def run_stage(
-    struct: Structure,
-    coupling: Coupling,
-    solver_name: str,
-    settings: Settings,
-    n_iter: int,
-    z0: Float[Array, " n"],
-    fixed: Float[Array, " m"],
-    tr: Transform,
-    data: Sequence[ManeuverData],
-    floor: Float[Array, " ny"],
-    active: Bool[Array, ""],
-) -> StageOut:
-    """Up to ``n_iter`` OEM iterations with one coupling, from ``z0``."""
-    solver = make_solver(solver_name)
-    is_gn = solver_name == "gauss-newton"
-    M, nf = len(data), struct.n_free
+def _affine(z, args):
+    """The weighted residuals as the solver sees them: r + J (z - z_k)."""
+    r, J, z_k = args
+    return r + J @ (z - z_k), None
 
-    def errors(z):
-        return residuals(struct, coupling, tr.theta(struct.kinds, z), fixed, data)
 
-    structured = structured_residual(struct, coupling) if struct.jacobian == "structured" else None
+class Stage(eqx.Module):
+    """One coupling stage: up to ``n_iter`` OEM iterations with coupling ``KO``."""
 
-    def fn(z, W):
-        if structured is not None:  # same values, Jacobian by structured forward sensitivities
-            return structured(z, W, tr, fixed, data), None
-        es, _ = errors(z)
-        return weighted(es, W), None
+    problem: Problem = eqx.field(static=True)
+    solver_name: str = eqx.field(static=True)
+    settings: Settings
+    tr: Transform
+    fixed: Float[Array, " m"]
+    data: list
+    floor: Float[Array, " ny"]
 
-    ny = len(struct.model.outputs)
-    R0 = jnp.broadcast_to(jnp.eye(ny), (M, ny, ny))
-    f_struct, aux_struct = jax.eval_shape(fn, z0, R0)
-    state0 = solver.init(fn, z0, R0, _OPTIONS, f_struct, aux_struct, _TAGS)
-    dyn0, static = eqx.partition(state0, eqx.is_array)
-    e_struct = jax.eval_shape(lambda z: errors(z)[0], z0)
+    def evaluate(self, KO, z):
+        """At z, by one simulation: output errors, divergences, R, W, the cost, the weighted
+        residuals r, and their Jacobians in θ and in z."""
+        problem, tr = self.problem, self.tr
+        es, divs, Js = errors_and_jacobian(problem, KO, tr.theta(problem.kinds, z), self.fixed, self.data)
+        R = noise_covariance(problem, es, self.floor)
+        W = weighting(problem, R)
+        J_theta = weighted_jacobian(Js, W)
+        # The transform is element-wise: its Jacobian is the diagonal dθ/dz.
+        dtheta = jax.jvp(lambda zz: tr.theta(problem.kinds, zz), (z,), (jnp.ones_like(z),))[1]
+        J_z = jnp.where(jnp.isfinite(J_theta), J_theta, 0.0) * dtheta[None, :]
+        return es, divs, R, W, ml_cost(es, W, R), weighted(es, W), J_theta, J_z
 
-    k_rows = n_iter + 1
-    carry0 = dict(
-        z=z0, dyn=dyn0, e_acc=[jnp.zeros(s.shape) for s in e_struct], R=R0,
-        k=jnp.array(0), n_acc=jnp.array(0), done=~active,
-        status=jnp.where(active, MAX_ITERATIONS, SKIPPED),
-        theta=jnp.full((k_rows, nf), jnp.nan), cost=jnp.full(k_rows, jnp.nan),
-        det_R=jnp.full(k_rows, jnp.nan), step_norm=jnp.full(k_rows, jnp.nan),
-        div_m=jnp.zeros(M, bool), div_s=jnp.zeros(M, int), div_x=jnp.full(M, -1),
-    )
-
-    def body(c):
-        state = eqx.combine(c["dyn"], static)
-        y_eval = state.y_eval
-        es, divs = errors(y_eval)
-        R = noise_covariance(struct, es, floor)
-        W = weighting(struct, R)
-        cost = ml_cost(es, W, R)
-        div_m = jnp.stack([d.diverged for d in divs])
-        diverged = jnp.any(div_m)
-        first = c["n_acc"] == 0
-        stop = diverged & (first | is_gn)
-
-        def step(dyn):
-            st = eqx.combine(dyn, static)
-            # Re-weight the stored residual so LM compares costs under one R.
-            st = eqx.tree_at(lambda s: s.f_info.residual, st, weighted(c["e_acc"], W))
-            z_new, st, _ = solver.step(fn, c["z"], W, _OPTIONS, st, _TAGS)
-            return z_new, eqx.partition(st, eqx.is_array)[0]
-
-        z_new, dyn = jax.lax.cond(stop, lambda d: (c["z"], d), step, c["dyn"])
-        n_acc_before = c["dyn"].num_accepted_steps
-        accepted = ~stop & ((dyn.num_accepted_steps > n_acc_before) | first)
-        failed = stop | (accepted & diverged)
-        accept = accepted & ~failed
-
-        theta = tr.theta(struct.kinds, y_eval)
-        i = c["n_acc"]
-        prev = c["theta"][jnp.maximum(i - 1, 0)]
-        step_norm = jnp.where(first, 0.0, jnp.linalg.norm(theta - prev))
-        det_R = mean_det(es, R)
-        dtheta = jnp.max(jnp.abs(theta - prev) / jnp.maximum(jnp.abs(theta), 1e-300)) if nf else 0.0
-        converged = accept & ~first & (
-            (dtheta <= settings.rtol)
-            | (jnp.abs(cost - c["cost"][jnp.maximum(i - 1, 0)]) <= settings.cost_tol * (1 + jnp.abs(cost)))
+    def init(self, z0, active, history):
+        solver = make_solver(self.solver_name)
+        M, ny, n = len(self.data), self.floor.shape[0], z0.shape[0]
+        n_res = sum(d.Z.size for d in self.data)
+        args = (jnp.zeros(n_res), jnp.zeros((n_res, n)), z0)
+        state0 = solver.init(_affine, z0, args, _OPTIONS, jax.ShapeDtypeStruct((n_res,), z0.dtype), None, _TAGS)
+        dyn0, static = eqx.partition(state0, eqx.is_array)
+        state = StageState(
+            z=z0, solver=dyn0, e_acc=[jnp.zeros(d.Z.shape) for d in self.data],
+            J_acc=jnp.full((n_res, n), jnp.nan), e_start=[jnp.zeros(d.Z.shape) for d in self.data],
+            R=jnp.broadcast_to(jnp.eye(ny), (M, ny, ny)), k=jnp.array(0), n_acc=jnp.array(0),
+            done=~active, status=jnp.where(active, MAX_ITERATIONS, SKIPPED),
+            div=Divergences(jnp.zeros(M, bool), jnp.zeros(M, int), jnp.full(M, -1)), history=history,
         )
-        nonfinite = accept & ~jnp.all(jnp.isfinite(eqx.combine(dyn, static).y_eval))
+        return state, static
 
-        record = accept | (first & stop)  # a diverged start is recorded too
+    def run(self, s, KO, n_iter, z0, active, history: History) -> StageState:
+        """The stage's iterations from z0; rows go to the history after its current ones."""
+        solver = make_solver(self.solver_name)
+        is_gn = self.solver_name == "gauss-newton"
+        state, static = self.init(z0, active, history)
+        base = history.rows
+        k_rows = n_iter + 1
+        k_max = k_rows + (0 if is_gn else self.settings.max_rejections)
+        H = history.cost.shape[0]
 
-        def put(arr, v):
-            return jnp.where(record, arr.at[i].set(v), arr)
+        def body(c: StageState) -> StageState:
+            st = eqx.combine(c.solver, static)
+            y_eval = st.y_eval
+            es, divs, R, W, cost, r, J_theta, J = self.evaluate(KO, y_eval)
+            div_m = jnp.stack([d.diverged for d in divs])
+            diverged = jnp.any(div_m)
+            first = c.n_acc == 0
+            stop = diverged & (first | is_gn)
 
-        if settings.progress:
-            jax.debug.callback(_progress, coupling.label, record, i, cost, det_R, step_norm, failed)
-        n_acc = c["n_acc"] + record
-        k = c["k"] + 1
-        out_of_steps = (n_acc >= k_rows) | (k >= k_rows + (0 if is_gn else settings.max_rejections))
-        status = jnp.select(
-            [failed, converged, nonfinite, out_of_steps],
-            [DIVERGED, CONVERGED, SINGULAR, MAX_ITERATIONS],
-            c["status"],
-        )
-        return dict(
-            z=jnp.where(accept, z_new, c["z"]), dyn=dyn,
-            e_acc=[jnp.where(accept, a, b) for a, b in zip(es, c["e_acc"])],
-            R=jnp.where(accept, R, c["R"]), k=k, n_acc=n_acc,
-            done=failed | converged | nonfinite | out_of_steps, status=status,
-            theta=put(c["theta"], theta), cost=put(c["cost"], cost),
-            det_R=put(c["det_R"], det_R), step_norm=put(c["step_norm"], step_norm),
-            div_m=jnp.where(failed, div_m, c["div_m"]),
-            div_s=jnp.where(failed, jnp.stack([d.sample for d in divs]), c["div_s"]),
-            div_x=jnp.where(failed, jnp.stack([d.state for d in divs]), c["div_x"]),
-        )
+            def step(dyn):
+                st = eqx.combine(dyn, static)
+                # Re-weight the stored residual so LM compares costs under one R.
+                st = eqx.tree_at(lambda s_: s_.f_info.residual, st, weighted(c.e_acc, W))
+                z_new, st, _ = solver.step(_affine, c.z, (r, J, y_eval), _OPTIONS, st, _TAGS)
+                return z_new, eqx.partition(st, eqx.is_array)[0]
 
-    c = jax.lax.while_loop(lambda c: ~c["done"], body, carry0)
-    return StageOut(
-        z=c["z"], R=c["R"], status=c["status"], iterations=jnp.maximum(c["n_acc"] - 1, 0),
-        theta=c["theta"], cost=c["cost"], det_R=c["det_R"], step_norm=c["step_norm"],
-        div_maneuver=c["div_m"], div_sample=c["div_s"], div_state=c["div_x"],
-    )
+            z_new, dyn = jax.lax.cond(stop, lambda d: (c.z, d), step, c.solver)
+            accepted = ~stop & ((dyn.num_accepted_steps > c.solver.num_accepted_steps) | first)
+            failed = stop | (accepted & diverged)
+            accept = accepted & ~failed
+
+            h = c.history
+            theta = self.tr.theta(self.problem.kinds, y_eval)
+            i = base + c.n_acc
+            prev = jnp.maximum(i - 1, 0)
+            step_norm = jnp.where(first, 0.0, jnp.linalg.norm(theta - h.theta[prev]))
+            det_R = mean_det(es, R)
+            dtheta = (jnp.max(jnp.abs(theta - h.theta[prev]) / jnp.maximum(jnp.abs(theta), 1e-300))
+                      if theta.shape[0] else 0.0)
+            converged = accept & ~first & (
+                (dtheta <= self.settings.rtol)
+                | (jnp.abs(cost - h.cost[prev]) <= self.settings.cost_tol * (1 + jnp.abs(cost)))
+            )
+            nonfinite = accept & ~jnp.all(jnp.isfinite(eqx.combine(dyn, static).y_eval))
+            record = (accept | (first & stop)) & (i < H)  # a diverged start is recorded too
+            if self.settings.progress:
+                jax.debug.callback(_progress, s, record, c.n_acc, cost, det_R, step_norm, failed)
+
+            def put(arr, v):
+                return jnp.where(record, arr.at[i].set(v), arr)
+
+            history = History(put(h.theta, theta), put(h.cost, cost), put(h.det_R, det_R),
+                              put(h.step_norm, step_norm), put(h.stage, s), h.rows + record)
+            n_acc = c.n_acc + record
+            k = c.k + 1
+            out_of_steps = (n_acc >= k_rows) | (k >= k_max)
+            status = jnp.select([failed, converged, nonfinite, out_of_steps],
+                                [DIVERGED, CONVERGED, SINGULAR, MAX_ITERATIONS], c.status)
+            pick = lambda new, old: jnp.where(failed, new, old)  # noqa: E731
+            return StageState(
+                z=jnp.where(accept, z_new, c.z), solver=dyn,
+                e_acc=[jnp.where(accept, a, b) for a, b in zip(es, c.e_acc)],
+                J_acc=jnp.where(accept, J_theta, c.J_acc),
+                e_start=[jnp.where(first, a, b) for a, b in zip(es, c.e_start)],
+                R=jnp.where(accept, R, c.R), k=k, n_acc=n_acc,
+                done=failed | converged | nonfinite | out_of_steps, status=status,
+                div=Divergences(pick(div_m, c.div.maneuver), pick(jnp.stack([d.sample for d in divs]), c.div.sample),
+                                pick(jnp.stack([d.state for d in divs]), c.div.state)),
+                history=history,
+            )
+
+        return jax.lax.while_loop(lambda c: ~c.done, body, state)
 
 
-def _progress(label, record, i, cost, det_R, step, failed):
+# The stage labels of the run in progress, for the progress log (host side).
+PROGRESS_LABELS: list[str] = []
+
+
+def _progress(s, record, i, cost, det_R, step, failed):
+    label = PROGRESS_LABELS[int(s)] if int(s) < len(PROGRESS_LABELS) else f"stage {int(s)}"
     if bool(record):
         logger.info("  %-14s iteration %2d  cost %14.6f  det R %11.4e  step %10.3e%s", label, int(i),
                     float(cost), float(det_R), float(step), "  DIVERGED" if bool(failed) else "")
     elif bool(failed):
         logger.info("  %-14s diverged", label)
-
-
-def information(struct: Structure, coupling: Coupling, theta, fixed, data, R):
-    """Fisher information Σ (∂ŷ/∂θ)ᵀ R⁻¹ (∂ŷ/∂θ), forward mode through the scan."""
-    W = weighting(struct, R)
-
-    def r(th):
-        return weighted(residuals(struct, coupling, th, fixed, data)[0], W)
-
-    if struct.jacobian == "structured":
-        J = jacobian_theta(struct, coupling, theta, fixed, data, W)[1]
-    else:
-        J = jax.jacfwd(r)(theta)
-    return J.T @ J
 
 
 def covariance(M):

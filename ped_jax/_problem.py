@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Hashable, Sequence
 
 import equinox as eqx
 import jax
@@ -47,13 +47,19 @@ class ManeuverData(eqx.Module):
 
 
 @dataclasses.dataclass(frozen=True)
-class Structure:
-    """Everything static about a problem: the jit cache key."""
+class Problem:
+    """The estimation problem's structure: the jit cache key, and the parameter layout.
+
+    Two problems that compare equal trace to the same program: the model enters
+    through its structural key (never ``id()``), parameter *values*, bounds, data,
+    couplings and schedules are arrays passed beside it.  The free-parameter
+    vector theta holds the free model parameters, then the ``n_extra`` free
+    per-maneuver ones (qualified names ``name[maneuver]``, not part of the key).
+    """
 
     model: Model = dataclasses.field(compare=False, hash=False, repr=False)
-    model_id: int
+    model_key: Hashable
     free: tuple[str, ...]
-    """Free model parameters; theta holds them, then ``n_extra`` per-maneuver ones."""
     fixed: tuple[str, ...]
     kinds: tuple[int, ...]
     method: str
@@ -64,10 +70,25 @@ class Structure:
     """'dense' (jacfwd through the scan) or 'structured' (ped_jax._structured)."""
     sparsity: object = None
     """The structured Jacobian's static :class:`~ped_jax._structured.Sparsity`."""
+    maneuver_free: tuple[str, ...] = dataclasses.field(default=(), compare=False, hash=False)
 
     @property
     def n_free(self) -> int:
         return len(self.free) + self.n_extra
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """The names of theta's entries, in order."""
+        return self.free + self.maneuver_free
+
+    def index(self, name: str) -> int:
+        return self.parameter_names.index(name)
+
+
+def split_qualified(name: str) -> tuple[str, str]:
+    """``"x0_q[m2]"`` -> ``("x0_q", "m2")``."""
+    base, maneuver = name[:-1].split("[", 1)
+    return base, maneuver
 
 
 # -- parameter transform: bounded parameters live on an unbounded scale ---------
@@ -106,15 +127,15 @@ class Transform(eqx.Module):
         return jnp.stack(out) if out else jnp.zeros((0,))
 
 
-def make_transform(model: Model, free: Sequence[str], start: np.ndarray, extra_scale=()):
+def make_transform(model: Model, free: Sequence[str], start: np.ndarray, extra_scale=(), extra_names=()):
     """The Transform and the solver's start z0 for start values ``start``.
 
-    ``extra_scale`` gives the scales of unbounded per-maneuver parameters that
-    follow the model parameters in ``start``.
+    ``extra_scale`` gives the scales of the unbounded per-maneuver parameters
+    (named ``extra_names``) that follow the model parameters in ``start``.
     """
     n_extra = len(extra_scale)
     kinds = transform_kinds(model, free) + (_FREE,) * n_extra
-    free = tuple(free) + tuple(f"#{k}" for k in range(n_extra))
+    free = tuple(free) + tuple(extra_names)
     lo = np.array([model.parameters[n].bounds[0] if n in model.parameters else -np.inf for n in free])
     hi = np.array([model.parameters[n].bounds[1] if n in model.parameters else np.inf for n in free])
     scale = np.where(np.abs(start) > 0, np.abs(start), 1.0)
@@ -133,9 +154,10 @@ def make_transform(model: Model, free: Sequence[str], start: np.ndarray, extra_s
     return Transform(jnp.asarray(lo), jnp.asarray(hi), jnp.asarray(scale)), jnp.asarray(z0)
 
 
-def param_dict(struct: Structure, theta, fixed_values) -> dict:
-    p = {n: theta[i] for i, n in enumerate(struct.free)}
-    p.update({n: fixed_values[i] for i, n in enumerate(struct.fixed)})
+def param_dict(problem: Problem, theta, fixed_values) -> dict:
+    """The model's parameter dict from theta (free) and the fixed values."""
+    p = {n: theta[i] for i, n in enumerate(problem.free)}
+    p.update({n: fixed_values[i] for i, n in enumerate(problem.fixed)})
     return p
 
 
@@ -230,20 +252,29 @@ def check_coupling(model: Model, maneuvers: Sequence[Maneuver], coupling: Coupli
 
 
 # -- simulation and residuals ------------------------------------------------------
-def simulate_data(model: Model, coupling: Coupling, method: str, d: ManeuverData, p, freeze=True,
-                  theta=None):
+def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True, theta=None):
     """States, model outputs and divergence of one maneuver.
 
+    ``KO`` is the coupling as a (n_states, n_states) array, or None (coupled).
+    For a model whose decoupled derivative costs more than its coupled one, a
+    coupled KO takes the plain branch (``lax.cond`` on the data, outside the scan).
     ``theta`` (the free-parameter vector) supplies the maneuver's free initial
     states and biases, where it has any.
     """
-    masks = None if coupling.is_coupled else coupling.masks
     x0, out_bias, state_bias = d.pick(jnp.zeros(0) if theta is None else theta)
 
-    def f(x, y, u):
-        return model.derivative(x, y, u, p, masks) + state_bias
+    def run(ko):
+        def f(x, y, u):
+            return model.derivative(x, y, u, p, ko) + state_bias
 
-    X, div = integrate(f, x0, d.U, d.Y, d.h, d.limits, d.runaway, method, freeze)
+        return integrate(f, x0, d.U, d.Y, d.h, d.limits, d.runaway, method, freeze)
+
+    if KO is None:
+        X, div = run(None)
+    elif model.cheap_coupling:
+        X, div = run(KO)
+    else:
+        X, div = jax.lax.cond(jnp.all(KO > 0), lambda: run(None), lambda: run(KO))
     Yhat = jax.vmap(lambda x, u: jnp.asarray(model.output_fn(x, u, p)))(X, d.U) + out_bias[None, :]
     finite = jnp.all(jnp.isfinite(Yhat), axis=1)
     bad_out = ~jnp.all(finite)
@@ -256,18 +287,18 @@ def simulate_data(model: Model, coupling: Coupling, method: str, d: ManeuverData
     return X, jnp.where(jnp.isfinite(Yhat), Yhat, 0.0), div
 
 
-def residuals(struct: Structure, coupling: Coupling, theta, fixed_values, data):
+def residuals(problem: Problem, KO, theta, fixed_values, data):
     """Output errors e = z - y_hat per maneuver, and their divergences."""
-    p = param_dict(struct, theta, fixed_values)
+    p = param_dict(problem, theta, fixed_values)
     es, divs = [], []
     for d in data:
-        _, Yhat, div = simulate_data(struct.model, coupling, struct.method, d, p, theta=theta)
+        _, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta)
         es.append(d.Z - Yhat)
         divs.append(div)
     return es, divs
 
 
-def noise_covariance(struct: Structure, es, floor):
+def noise_covariance(problem: Problem, es, floor):
     """R = (1/N) sum e e^T, common or per maneuver, diagonal unless 'full', floored.
 
     Returns one R per maneuver, stacked (M, ny, ny); a common R is repeated.
@@ -275,18 +306,18 @@ def noise_covariance(struct: Structure, es, floor):
 
     def cov(E):
         R = E.T @ E / E.shape[0]
-        if struct.covariance == "diagonal":
+        if problem.covariance == "diagonal":
             return jnp.diag(jnp.maximum(jnp.diag(R), floor))
         return R + jnp.diag(jnp.maximum(floor - jnp.diag(R), 0.0))
 
-    if struct.R_per_maneuver:
+    if problem.R_per_maneuver:
         return jnp.stack([cov(e) for e in es])
     return jnp.broadcast_to(cov(jnp.concatenate(es)), (len(es),) + (floor.shape[0],) * 2)
 
 
-def weighting(struct: Structure, R):
+def weighting(problem: Problem, R):
     """W with W^T W = R^-1 for each maneuver: residuals are weighted as e @ W.T."""
-    if struct.covariance == "diagonal":
+    if problem.covariance == "diagonal":
         return jax.vmap(lambda r: jnp.diag(1.0 / jnp.sqrt(jnp.diag(r))))(R)
     L = jnp.linalg.cholesky(R)
     eye = jnp.eye(R.shape[-1])
@@ -294,6 +325,7 @@ def weighting(struct: Structure, R):
 
 
 def weighted(es, W):
+    """The weighted residual vector: each maneuver's e @ W.T, raveled and joined."""
     return jnp.concatenate([(e @ W[m].T).ravel() for m, e in enumerate(es)])
 
 
@@ -301,3 +333,10 @@ def check_method(method: str) -> str:
     if method not in METHODS:
         raise ValueError(f"integrator: {method!r} is not one of {list(METHODS)}")
     return method
+
+
+def weighted_jacobian(Js, W):
+    """The Jacobian of :func:`weighted` from each maneuver's de/dθ, shaped (N_m, ny, n)."""
+    return jnp.concatenate([
+        jnp.einsum("jy,nyk->njk", W[m], J).reshape(-1, J.shape[-1]) for m, J in enumerate(Js)
+    ])

@@ -3,36 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
-import enum
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 
+from ._io import write_atomic
+from ._status import Status
 
-class Status(enum.Enum):
-    """How an estimation (or a coupling stage) ended."""
-
-    CONVERGED = "converged"
-    MAX_ITERATIONS = "max_iterations"
-    DIVERGED = "diverged"
-    SINGULAR = "singular"
-
-    @property
-    def message(self) -> str:
-        return _MESSAGES[self]
-
-    def __str__(self) -> str:
-        return self.value
-
-
-_MESSAGES = {
-    Status.CONVERGED: "converged: the parameter or cost change fell below tolerance",
-    Status.MAX_ITERATIONS: "stopped at the maximum number of iterations without converging",
-    Status.DIVERGED: "the simulation diverged: no estimation is possible with this coupling",
-    Status.SINGULAR: "the information matrix is singular: some parameters are not identifiable",
-}
 
 CORRELATION_FLAG = 0.9
 
@@ -72,7 +52,7 @@ class StageRecord:
     groups: tuple[tuple[str, ...], ...]
     max_iterations: int
     iterations: int
-    status: str  # a Status value, or "skipped"
+    status: str  # a Status value (a stage may be "skipped")
     message: str
 
 
@@ -121,8 +101,18 @@ class EstimationResult:
         return self.status is Status.CONVERGED
 
     @property
+    def final_stage(self) -> int:
+        """Index of the stage the estimates come from (-1: none; every stage diverged)."""
+        kept = [k for k, s in enumerate(self.stages) if s.status not in ("diverged", "skipped")]
+        return kept[-1] if kept else -1
+
+    @property
     def cost(self) -> float:
-        return float(self.history.cost[-1]) if len(self.history) else math.nan
+        """The ML cost at the returned estimates (a diverged later trial is in the history only)."""
+        rows = np.flatnonzero(self.history.stage == self.final_stage)
+        if rows.size == 0:
+            rows = np.arange(len(self.history))
+        return float(self.history.cost[rows[-1]]) if rows.size else math.nan
 
     @property
     def det_R(self) -> float:
@@ -151,7 +141,8 @@ class EstimationResult:
 
     # -- reporting -----------------------------------------------------------------
     def summary(self) -> str:
-        """A table a flight-test engineer can read."""
+        """A table a flight-test engineer can read; "n/a" where a number is not available, and why."""
+        missing = _missing_std(self)
         w = max([9] + [len(n) for n in self.free])
         lines = [
             f"ped_jax estimation: {self.model}  ({len(self.maneuvers)} maneuver(s), "
@@ -162,7 +153,7 @@ class EstimationResult:
             lines.append(f"fallback: {self.fallback}")
         lines.append(
             f"iterations: {self.iterations}   final coupling: {self.coupling}   "
-            f"cost: {self.cost:.6g}   det R: {self.det_R:.4g}"
+            f"cost: {_cell(self.cost, 0, '.6g')}   det R: {_cell(self.det_R, 0, '.4g')}"
         )
         lines.append("schedule: " + ";  ".join(
             f"{s.coupling} {s.iterations}/{s.max_iterations} ({s.status})" for s in self.stages
@@ -172,8 +163,9 @@ class EstimationResult:
         for n in self.free:
             lines.append(
                 f"{n:<{w}}  {self.start[n]:>13.6g}  {self.params[n]:>13.6g}  "
-                f"{self.std[n]:>11.4g}  {self.rel_std_pct[n]:>8.3g}"
+                f"{_cell(self.std[n], 11, '.4g')}  {_cell(self.rel_std_pct[n], 8, '.3g')}"
             )
+        lines += _why_missing(self, missing)
         if self.fixed:
             lines.append("fixed: " + ", ".join(f"{n} = {self.params[n]:.6g}" for n in self.fixed))
         if any(self.maneuver_params.values()):
@@ -181,16 +173,15 @@ class EstimationResult:
             for m, vals in self.maneuver_params.items():
                 for n, v in vals.items():
                     sd = self.maneuver_std.get(m, {}).get(n)
-                    lines.append(f"{m:<14}{n:<18}{v:>13.6g}  " + (f"{sd:>11.4g}" if sd is not None else f"{'fixed':>11}"))
+                    sd_text = _cell(sd, 11, ".4g") if sd is not None else f"{'fixed':>11}"
+                    lines.append(f"{m:<14}{n:<18}{v:>13.6g}  {sd_text}")
         Rs = self.R if self.R.ndim == 3 else self.R[None]
         for k, Rm in enumerate(Rs):
             label = "" if self.R.ndim == 2 else f" [{self.maneuvers[k]}]"
             lines += [("" if k else "\n") + f"output noise std (sqrt diag R){label}: " + ", ".join(
-                f"{o} {math.sqrt(max(Rm[i, i], 0.0)):.4g}" for i, o in enumerate(self.outputs))]
-        hc = self.high_correlations
-        lines.append(
-            "correlations above 0.9: " + (", ".join(f"{a}/{b} {r:+.3f}" for a, b, r in hc) if hc else "none")
-        )
+                f"{o} {_cell(math.sqrt(Rm[i, i]) if Rm[i, i] >= 0 else math.nan, 0, '.4g')}"
+                for i, o in enumerate(self.outputs))]
+        lines.append(_correlation_line(self, missing))
         return "\n".join(lines)
 
     def __str__(self) -> str:
@@ -198,13 +189,20 @@ class EstimationResult:
 
     # -- JSON ----------------------------------------------------------------------
     def to_dict(self) -> dict:
+        """The result as plain data (see :meth:`to_json` for numbers that are not available)."""
+        missing = _missing_std(self)
+        finite = lambda m: {k: v for k, v in m.items() if math.isfinite(v)}  # noqa: E731
+        no_bounds = len(missing) == len(self.correlation_names)
         return {
-            "format": "ped_jax.EstimationResult/1",
+            "format": FORMAT,
             "model": self.model, "free": list(self.free), "fixed": list(self.fixed),
-            "params": self.params, "start": self.start, "std": self.std,
-            "rel_std_pct": self.rel_std_pct, "maneuver_free": list(self.maneuver_free),
-            "maneuver_params": self.maneuver_params, "maneuver_std": self.maneuver_std,
-            "correlation": self.correlation.tolist(), "information": self.information.tolist(),
+            "params": self.params, "start": self.start, "std": finite(self.std),
+            "rel_std_pct": finite(self.rel_std_pct), "std_missing": missing,
+            "maneuver_free": list(self.maneuver_free),
+            "maneuver_params": self.maneuver_params,
+            "maneuver_std": {m: finite(v) for m, v in self.maneuver_std.items()},
+            "correlation": None if no_bounds else self.correlation.tolist(),
+            "information": self.information.tolist() if np.all(np.isfinite(self.information)) else None,
             "R": self.R.tolist(), "outputs": list(self.outputs), "maneuvers": list(self.maneuvers),
             "residuals": [r.tolist() for r in self.residuals],
             "model_outputs": [y.tolist() for y in self.model_outputs],
@@ -221,33 +219,70 @@ class EstimationResult:
         }
 
     def to_json(self, path: str | Path | None = None) -> str:
-        """The result as JSON text (non-finite numbers as null); written to ``path`` if given."""
+        """The result as JSON text; written to ``path`` if given (atomically: complete or not at all).
+
+        Numbers that are not available are not written as NaN: ``std``,
+        ``rel_std_pct`` and ``maneuver_std`` hold the available CR bounds only, and
+        ``std_missing`` maps each free parameter without one (per-maneuver ones
+        qualified, ``x0_q[m1]``) to the reason.  ``correlation`` is null when no CR
+        bound is available (a diverged estimation), else null only in the rows and
+        columns of the parameters in ``std_missing``; ``information`` is null when it
+        is not available.  Any other non-finite number is written as null.
+        """
         text = json.dumps(_nulls(self.to_dict()), indent=1)
         if path is not None:
-            Path(path).write_text(text)
+            write_atomic(path, text)
         return text
 
     @classmethod
     def from_json(cls, source: str | Path) -> EstimationResult:
-        """Read a result written by :meth:`to_json` (JSON text or a file path)."""
-        text = str(source)
-        if not text.lstrip().startswith("{"):
-            text = Path(source).read_text()
-        d = json.loads(text)
-        if d.get("format") != "ped_jax.EstimationResult/1":
-            raise ValueError("from_json: not a ped_jax EstimationResult document")
+        """Read a result written by :meth:`to_json` (JSON text or a file path).
+
+        A file or text that is not such a result raises one ``ValueError`` naming
+        it and what is wrong (truncated, not JSON, not text, a missing key).
+        """
+        text, where = _json_text(source)
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as err:
+            at_end = err.pos >= len(text.rstrip()) or err.msg.startswith("Unterminated string")
+            what = "truncated" if at_end else "not valid JSON"
+            raise ValueError(f"from_json: {where} is {what} (line {err.lineno}, column {err.colno}: "
+                             f"{err.msg})") from None
+        if not isinstance(d, dict) or d.get("format") not in _FORMATS:
+            raise ValueError(f"from_json: {where} is not a ped_jax EstimationResult document "
+                             f"(expected \"format\": \"{FORMAT}\")")
+        try:
+            return cls._from_dict(d)
+        except KeyError as err:
+            raise ValueError(f"from_json: {where} is incomplete: missing key {err}") from None
+        except (TypeError, ValueError, AttributeError, IndexError) as err:
+            raise ValueError(f"from_json: {where} is malformed: {type(err).__name__}: {err}") from None
+
+    @classmethod
+    def _from_dict(cls, d: dict) -> EstimationResult:
         arr = lambda v: np.array(v, dtype=np.float64)  # noqa: E731  (None -> nan)
         fl = lambda m: {k: (math.nan if v is None else float(v)) for k, v in m.items()}  # noqa: E731
         h = d["history"]
-        n_all = len(d["free"]) + len(d["maneuver_free"])
+        free, maneuver_free = tuple(d["free"]), tuple(d["maneuver_free"])
+        n_all = len(free) + len(maneuver_free)
+        std, rel, m_std = fl(d["std"]), fl(d["rel_std_pct"]), {m: fl(v) for m, v in d["maneuver_std"].items()}
+        maneuver_params = {m: fl(v) for m, v in d["maneuver_params"].items()}
+        if d["format"] != _FORMATS[0]:  # format 1 wrote null; 2 leaves missing bounds out
+            std, rel = ({n: s.get(n, math.nan) for n in free} for s in (std, rel))
+            qualified = set(maneuver_free)
+            m_std = {m: {n: m_std.get(m, {}).get(n, math.nan) for n in vals if f"{n}[{m}]" in qualified}
+                     for m, vals in maneuver_params.items()}
+        corr = np.full((n_all, n_all), np.nan) if d["correlation"] is None else arr(d["correlation"])
+        if d["correlation"] is None:
+            np.fill_diagonal(corr, 1.0)
+        info = np.full((n_all, n_all), np.nan) if d["information"] is None else arr(d["information"])
         return cls(
-            model=d["model"], free=tuple(d["free"]), fixed=tuple(d["fixed"]),
-            params=fl(d["params"]), start=fl(d["start"]), std=fl(d["std"]),
-            rel_std_pct=fl(d["rel_std_pct"]), maneuver_free=tuple(d["maneuver_free"]),
-            maneuver_params={m: fl(v) for m, v in d["maneuver_params"].items()},
-            maneuver_std={m: fl(v) for m, v in d["maneuver_std"].items()},
-            correlation=arr(d["correlation"]).reshape((n_all, n_all)),
-            information=arr(d["information"]).reshape((n_all, n_all)),
+            model=d["model"], free=free, fixed=tuple(d["fixed"]),
+            params=fl(d["params"]), start=fl(d["start"]), std=std,
+            rel_std_pct=rel, maneuver_free=maneuver_free,
+            maneuver_params=maneuver_params, maneuver_std=m_std,
+            correlation=corr.reshape((n_all, n_all)), information=info.reshape((n_all, n_all)),
             R=arr(d["R"]), outputs=tuple(d["outputs"]), maneuvers=tuple(d["maneuvers"]),
             residuals=tuple(arr(r) for r in d["residuals"]),
             model_outputs=tuple(arr(y) for y in d["model_outputs"]),
@@ -261,6 +296,76 @@ class EstimationResult:
             coupling=d["coupling"], status=Status(d["status"]), message=d["message"],
             fallback=d["fallback"], divergence=d["divergence"],
         )
+
+
+FORMAT = "ped_jax.EstimationResult/2"
+_FORMATS = ("ped_jax.EstimationResult/1", FORMAT)
+
+
+def _cell(v, width: int, fmt: str) -> str:
+    """``v`` formatted, or "n/a" where it is not a finite number."""
+    return f"{v:>{width}{fmt}}" if v is not None and math.isfinite(v) else f"{'n/a':>{width}}"
+
+
+def _missing_std(r: EstimationResult) -> dict[str, str]:
+    """Free parameter (per-maneuver ones qualified) -> why it has no CR std."""
+    if r.status.value == "diverged":
+        why = "diverged: no stage gave estimates, so there is no information matrix"
+    elif r.status.value == "singular":
+        why = "singular information matrix: not identifiable"
+    else:
+        why = "the information matrix is not finite"
+    stds = {**r.std, **{f"{n}[{m}]": v for m, vals in r.maneuver_std.items() for n, v in vals.items()}}
+    return {n: why for n in r.correlation_names if not math.isfinite(stds.get(n, math.nan))}
+
+
+def _why_missing(r: EstimationResult, missing: dict[str, str]) -> list[str]:
+    lines = []
+    if missing:
+        names = "every parameter" if len(missing) == len(r.correlation_names) else ", ".join(missing)
+        lines.append(f"CR std not available for {names} ({next(iter(missing.values()))})")
+    zero = [n for n in r.free if n not in missing and not math.isfinite(r.rel_std_pct[n])]
+    if zero:
+        lines.append(f"std % n/a for {', '.join(zero)}: the estimate is 0")
+    return lines
+
+
+def _correlation_line(r: EstimationResult, missing: dict[str, str]) -> str:
+    if missing and len(missing) == len(r.correlation_names):
+        return "correlations: not available (no CR bounds, see above)"
+    hc = r.high_correlations
+    text = "correlations above 0.9: " + (", ".join(f"{a}/{b} {c:+.3f}" for a, b, c in hc) if hc else "none")
+    return text + (f" (not available for {', '.join(missing)})" if missing else "")
+
+
+def _json_text(source) -> tuple[str, str]:
+    """(the JSON text, how to name it in messages) from JSON text or a file path."""
+    if isinstance(source, str) and (source.lstrip().startswith(("{", "[")) or "\n" in source):
+        return source, "the JSON text"
+    if not isinstance(source, (str, os.PathLike)):
+        raise TypeError(f"from_json: expected JSON text or a file path, got {type(source).__name__}")
+    path = Path(source)
+    where = f"file {str(path)!r}"
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        if isinstance(source, str) and not source.strip().endswith(".json") and os.sep not in source:
+            raise ValueError(f"from_json: {source[:60]!r} is neither JSON text (it does not start with "
+                             "'{') nor an existing file") from None
+        raise FileNotFoundError(f"from_json: {where} not found") from None
+    except IsADirectoryError:
+        raise ValueError(f"from_json: {where} is a folder, not a result file") from None
+    except OSError as err:
+        raise ValueError(f"from_json: cannot read {where}: {err.strerror or err}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ValueError(f"from_json: {where} is not a text file (binary data at byte {err.start}); "
+                         "expected the JSON that to_json writes") from None
+    if "\x00" in text:
+        raise ValueError(f"from_json: {where} is not a text file (it holds NUL bytes); "
+                         "expected the JSON that to_json writes")
+    return text, where
 
 
 def _nulls(obj):

@@ -14,7 +14,7 @@ from ._coupling import Coupling, resolve_coupling
 from ._maneuver import Maneuver
 from ._model import Model
 from ._problem import (
-    Structure, check_coupling, check_method, describe_divergence, prepare, simulate_data,
+    Problem, check_coupling, check_method, describe_divergence, prepare, simulate_data,
 )
 
 
@@ -52,9 +52,13 @@ def _idx(names, name, what):
         raise KeyError(f"{what} {name!r} not in {list(names)}") from None
 
 
+TRACES = {"simulate": 0}
+
+
 @eqx.filter_jit
-def _run(struct: Structure, coupling: Coupling, p, d):
-    return simulate_data(struct.model, coupling, struct.method, d, p, freeze=False)
+def _run(problem: Problem, KO, p, d):
+    TRACES["simulate"] += 1
+    return simulate_data(problem.model, KO, problem.method, d, p, freeze=False)
 
 
 def simulate(
@@ -84,11 +88,12 @@ def simulate(
     check_coupling(model, ms, c)
     check_method(integrator)
     data = prepare(model, ms, divergence_factor, need_outputs=False)
-    struct = Structure(model, id(model), model.parameter_names, (), (), integrator, "diagonal")
+    problem = Problem(model, model.structure_key, model.parameter_names, (), (), integrator, "diagonal")
+    KO = jnp.asarray(c.KO, dtype=jnp.float64)
     p = {k: jnp.float64(v) for k, v in values.items()}
     sims = []
     for m, d in zip(ms, data):
-        X, Y, div = jax.tree_util.tree_map(np.asarray, _run(struct, c, p, d))
+        X, Y, div = jax.tree_util.tree_map(np.asarray, _run(problem, KO, p, d))
         info, msg = None, "no divergence"
         if bool(div.diverged):
             k = int(div.sample)

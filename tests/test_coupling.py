@@ -131,9 +131,10 @@ def test_paper_example_decoupled_matrix():
     x = jnp.array([0.3, -0.2, 0.5, 0.1])
     y = jnp.array([1.0, 2.0, -1.0, 0.5])
     u = jnp.array([0.7])
-    xdot = model.derivative(x, y, u, p, c.masks)
+    KO = jnp.asarray(c.KO, dtype=jnp.float64)
+    xdot = model.derivative(x, y, u, p, KO)
     expect = PAPER_FSTAR @ np.asarray(x) + (PAPER_F * c.KOI) @ np.asarray(y) + np.array([0.7, 0, 0, 0])
     np.testing.assert_allclose(np.asarray(xdot), expect, rtol=0, atol=1e-15)
     # the generic per-group evaluation of a nonlinear model agrees
-    generic = pj.Model.derivative(model, x, y, u, p, c.masks)
+    generic = pj.Model.derivative(model, x, y, u, p, KO)
     np.testing.assert_allclose(np.asarray(generic), expect, rtol=0, atol=1e-15)

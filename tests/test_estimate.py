@@ -5,6 +5,7 @@ import pytest
 
 import ped_jax as pj
 import helpers as H
+from ped_jax._seam import trace_counts
 
 ALL_50 = {k: 50.0 for k in H.STABLE_TRUTH}
 # Offsets of 50-125 %, as in the paper's study.
@@ -98,26 +99,17 @@ def test_fallback_when_coupled_stage_diverges(unstable):
 
 
 def test_same_shape_does_not_retrace(stable):
-    model0, man = stable
-    calls = []
-
-    def f(x, u, p):
-        calls.append(1)
-        return model0.state_fn(x, u, p)
-
-    model = pj.Model(model0.states, model0.inputs, model0.outputs, f, model0.output_fn,
-                     model0.default_params())
+    model, man = stable
     start = H.offsets(H.STABLE_TRUTH, ALL_50)
     r1 = pj.estimate(model, man, start=start, schedule=[("coupled", 10)])
-    n1 = len(calls)
-    assert n1 > 0
+    n1 = trace_counts()["solve"]
     other = H.with_noise(man, {"alpha": 1e-4, "q": 1e-4}, seed=3)
     r2 = pj.estimate(model, other, start={k: v * 1.1 for k, v in start.items()}, schedule=[("coupled", 10)])
-    assert len(calls) == n1, "a new maneuver of the same shape retraced the model"
+    assert trace_counts()["solve"] == n1, "a new maneuver of the same shape retraced the model"
     assert r1.params != r2.params
     longer = H.stable_maneuver(n=450)
     pj.estimate(model, longer, start=start, schedule=[("coupled", 10)])
-    assert len(calls) > n1  # a new shape compiles anew
+    assert trace_counts()["solve"] == n1 + 1  # a new shape compiles anew
 
 
 def test_result_reports_and_round_trips(stable, tmp_path):

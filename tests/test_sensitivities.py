@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 import ped_jax as pj
-from ped_jax._integrate import integrate
-from ped_jax._problem import prepare, simulate_data
+from ped_jax._seam import integrate, prepare_problem
 from helpers import PAPER_F, PAPER_STATES, multistep_3211
 
 S4 = PAPER_STATES
@@ -31,13 +30,17 @@ def _maneuver(n=300, dt=0.01):
     return pj.Maneuver(t, {"u1": u1, "u2": u2}, y)
 
 
-def _fwd_sensitivity(model, coupling, d, name):
-    p0 = {k: jnp.float64(v) for k, v in model.default_params().items()}
+def _prepared(model):
+    return prepare_problem(model, [_maneuver()])
+
+
+def _fwd_sensitivity(prep, coupling, name):
+    p0 = prep.problem.model.default_params()
 
     def states(v):
-        return simulate_data(model, coupling, "rk4", d, {**p0, name: v})[0]
+        return prep.simulate(coupling, {name: v})[0]
 
-    return np.asarray(jax.jacfwd(states)(p0[name])), np.asarray(states(p0[name]))
+    return np.asarray(jax.jacfwd(states)(jnp.float64(p0[name]))), np.asarray(states(jnp.float64(p0[name])))
 
 
 def _analytic_sensitivity(coupling, d, i, j):
@@ -65,11 +68,11 @@ def _analytic_sensitivity(coupling, d, i, j):
 @pytest.mark.parametrize("coupling", ["coupled", "decoupled", "x3 decoupled"])
 @pytest.mark.parametrize("ij", [(0, 1), (2, 1), (3, 3)])
 def test_forward_mode_equals_sensitivity_equations(coupling, ij):
-    model = _model()
-    c = pj._coupling.resolve_coupling(coupling, S4)
-    d = prepare(model, [_maneuver()], 10.0)[0]
+    prep = _prepared(_model())
+    c = pj.Coupling.decouple(S4, "x3") if coupling == "x3 decoupled" else getattr(pj.Coupling, coupling)(S4)
+    d = prep.data[0]
     name = f"p{ij[0]}{ij[1]}"
-    sens, x = _fwd_sensitivity(model, c, d, name)
+    sens, x = _fwd_sensitivity(prep, c, name)
     ref, x_ref = _analytic_sensitivity(c, d, *ij)
     np.testing.assert_allclose(x, x_ref, rtol=1e-12, atol=1e-14)
     scale = np.abs(ref).max()
@@ -86,15 +89,13 @@ def test_forward_mode_equals_sensitivity_equations(coupling, ij):
 
 @pytest.mark.parametrize("coupling", ["coupled", "decoupled"])
 def test_forward_mode_matches_central_differences(coupling):
-    model = _model()
-    c = pj._coupling.resolve_coupling(coupling, S4)
-    d = prepare(model, [_maneuver()], 10.0)[0]
-    p0 = {k: jnp.float64(v) for k, v in model.default_params().items()}
+    prep = _prepared(_model())
+    c = coupling
+    p0 = {k: jnp.float64(v) for k, v in prep.problem.model.default_params().items()}
     names = ["p01", "p10", "p22", "p32"]
 
     def outputs(theta):
-        p = {**p0, **{n: theta[k] for k, n in enumerate(names)}}
-        return simulate_data(model, c, "rk4", d, p)[1].ravel()
+        return prep.simulate(c, {n: theta[k] for k, n in enumerate(names)})[1].ravel()
 
     theta0 = jnp.array([p0[n] for n in names])
     J = np.asarray(jax.jacfwd(outputs)(theta0))

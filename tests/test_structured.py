@@ -10,10 +10,7 @@ import pytest
 
 import ped_jax as pj
 import helpers as H
-from ped_jax import _structured as S
-from ped_jax._coupling import resolve_coupling
-from ped_jax._estimate import _Options, _setup
-from ped_jax._problem import residuals, weighted
+from ped_jax._seam import prepare_problem, trace_counts
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
 import models as BM  # noqa: E402  (the paper-like nonlinear longitudinal model)
@@ -33,49 +30,35 @@ def _fighter_with_output_gain():
 
 
 def _problem(model, maneuvers, start, per_maneuver):
-    kw = dict(initial_states=None, output_biases=None, state_biases=None)
-    if per_maneuver:
-        kw = per_maneuver
-    o = _Options(start, (), None, "gauss-newton", "diagonal", "rk4", 20, 1e-6, 10.0,
-                 kw["initial_states"], kw["output_biases"], kw["state_biases"], False, "structured")
-    return _setup(model, maneuvers, o)
+    return prepare_problem(model, maneuvers, start=start, jacobian="structured", **(per_maneuver or {}))
 
 
-def _compare(setup, data, couplings, seed=0, through_jacfwd=True):
-    """max |J_structured - J_dense| / max |J_dense| per coupling: the structured Jacobian as
-    optimistix gets it (jax.linearize of the custom_jvp) and, for the first coupling, by jacfwd."""
-    struct, tr, fixed = setup.struct, setup.tr, setup.fixed_values
-    ny = len(struct.model.outputs)
+def _compare(prep, couplings, seed=0):
+    """max |J - J_ref| / max |J_ref| per coupling, for the structured and the dense Jacobians
+    as the OEM forms them, against jacfwd of the weighted residual."""
+    ny = len(prep.problem.model.outputs)
     rng = np.random.default_rng(seed)
-    W = jnp.asarray(np.stack([np.diag(rng.uniform(0.5, 2.0, ny)) for _ in data]))
-    z = setup.z0 * (1.0 + 0.05 * jnp.asarray(rng.standard_normal(setup.z0.shape)))
-    cs = [resolve_coupling(c, struct.model.states) for c in couplings]
+    W = jnp.asarray(np.stack([np.diag(rng.uniform(0.5, 2.0, ny)) for _ in prep.data]))
+    z = prep.z0 * (1.0 + 0.05 * jnp.asarray(rng.standard_normal(prep.z0.shape)))
 
     @jax.jit
-    def both(z, W, tr, fixed, data):
+    def all_of(z, W):
         out = []
-        for k, c in enumerate(cs):
-            def r(zz):
-                return weighted(residuals(struct, c, tr.theta(struct.kinds, zz), fixed, data)[0], W)
-
-            fn = S.structured_residual(struct, c)
-            dense = jax.jacfwd(r)(z)
-            f_lin, lin = jax.linearize(lambda zz: fn(zz, W, tr, fixed, data), z)  # what optimistix does
-            Js = [jax.vmap(lin)(jnp.eye(z.shape[0])).T]
-            if k == 0 and through_jacfwd:  # and jacfwd through the custom_jvp, once
-                Js.append(jax.jacfwd(lambda zz: fn(zz, W, tr, fixed, data))(z))
-            out.append((dense, *Js, (f_lin - r(z)) / jnp.max(jnp.abs(r(z)))))
+        for c in couplings:
+            ref = jax.jacfwd(lambda zz: prep.weighted_residual(c, zz, W))(z)
+            r0 = prep.weighted_residual(c, z, W)
+            got = [prep.jacobian(c, z, W, jacobian=j) for j in ("structured", "dense")]
+            out.append((ref, r0, got))
         return out
 
     errs = []
-    for c, (dense, *rest) in zip(cs, both(z, W, tr, fixed, data)):
-        *others, dr = rest
-        dense = np.asarray(dense)
-        scale = np.abs(dense).max()
-        assert scale > 0 and np.all(np.isfinite(dense))
-        assert np.abs(np.asarray(dr)).max() <= 1e-13, c  # the same residual values
-        for J in others:
-            errs.append((c.label, float(np.abs(np.asarray(J) - dense).max() / scale)))
+    for c, (ref, r0, got) in zip(couplings, all_of(z, W)):
+        ref = np.asarray(ref)
+        scale = np.abs(ref).max()
+        assert scale > 0 and np.all(np.isfinite(ref))
+        for j, (r, J) in zip(("structured", "dense"), got):
+            assert np.abs(np.asarray(r - r0)).max() <= 1e-13 * np.abs(np.asarray(r0)).max(), (c, j)
+            errs.append((f"{c} {j}", float(np.abs(np.asarray(J) - ref).max() / scale)))
     return errs
 
 
@@ -87,8 +70,8 @@ def _compare(setup, data, couplings, seed=0, through_jacfwd=True):
 def test_nonlinear_longitudinal_equals_dense(per_maneuver, couplings):
     model = BM.longitudinal_model()
     ms = [BM.longitudinal_maneuver(n=120, seed=1, name="a"), BM.longitudinal_maneuver(n=120, seed=2, name="b")]
-    setup, data = _problem(model, ms, BM.longitudinal_start(), per_maneuver)
-    for label, err in _compare(setup, data, couplings, through_jacfwd=False):
+    prep = _problem(model, ms, BM.longitudinal_start(), per_maneuver)
+    for label, err in _compare(prep, couplings):
         assert err <= 1e-12, (label, err)
 
 
@@ -98,8 +81,8 @@ def test_linear_fighter_equals_dense(per_maneuver):
     model = _fighter_with_output_gain()
     ms = [H.unstable_maneuver(name="m1"), H.unstable_maneuver(amplitude=-0.015, name="m2")]
     start = {**H.offsets(H.UNSTABLE_TRUTH, {"Za": 20.0, "Ma": -10.0, "Mq": 30.0, "Meta": 20.0}), "kq": 1.1}
-    setup, data = _problem(model, ms, start, per_maneuver)
-    for label, err in _compare(setup, data, FIGHTER_COUPLINGS, seed=1):
+    prep = _problem(model, ms, start, per_maneuver)
+    for label, err in _compare(prep, FIGHTER_COUPLINGS, seed=1):
         assert err <= 1e-12, (label, err)
 
 
@@ -107,51 +90,41 @@ def test_diverged_simulation_equals_dense():
     """Coupled and unstable from a bad start: the integration freezes, and so do the sensitivities."""
     model = H.unstable_model()
     start = {**H.offsets(H.UNSTABLE_TRUTH, {"Za": 60.0, "Mq": 100.0}), "Ma": 40.0}
-    setup, data = _problem(model, [H.unstable_maneuver()], start, None)
-    c = resolve_coupling("coupled", model.states)
-    div = residuals(setup.struct, c, setup.tr.theta(setup.struct.kinds, setup.z0), setup.fixed_values, data)[1]
-    assert bool(div[0].diverged)
-    for label, err in _compare(setup, data, ["coupled"]):
+    prep = _problem(model, [H.unstable_maneuver()], start, None)
+    assert bool(prep.errors("coupled")[1][0].diverged)
+    for label, err in _compare(prep, ["coupled"]):
         assert err <= 1e-12, (label, err)
 
 
-def test_tangents_of_the_other_arguments_fall_back_to_forward_mode():
-    model = H.unstable_model()
-    setup, data = _problem(model, [H.unstable_maneuver(n=60)], H.offsets(H.UNSTABLE_TRUTH, {"Ma": 10.0}), None)
-    struct, tr, fixed = setup.struct, setup.tr, setup.fixed_values
-    c = resolve_coupling("decoupled", model.states)
-    fn = S.structured_residual(struct, c)
-    W = jnp.eye(3)[None] * 2.0
-    dz, dW = jnp.ones_like(setup.z0), jnp.eye(3)[None] * 0.1
-
-    def plain(z, W):
-        return weighted(residuals(struct, c, tr.theta(struct.kinds, z), fixed, data)[0], W)
-
-    got = jax.jit(lambda z, W: jax.jvp(lambda a, b: fn(a, b, tr, fixed, data), (z, W), (dz, dW)))(setup.z0, W)
-    want = jax.jit(lambda z, W: jax.jvp(plain, (z, W), (dz, dW)))(setup.z0, W)
-    for a, b in zip(got, want):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12 * float(jnp.abs(b).max()))
-
-
-def test_sparsity_and_colouring():
+def test_sparsity_from_the_program_and_colouring():
     model = BM.longitudinal_model()
-    setup, data = _problem(model, [BM.longitudinal_maneuver(n=120)],
-                           BM.longitudinal_start(), dict(initial_states=["q"], output_biases=["nz"], state_biases=None))
-    sp = setup.struct.sparsity
-    free = setup.struct.free
-    enters = {s: {free[k] for k, on in enumerate(sp.rows[i]) if on} for i, s in enumerate(model.states)}
-    assert enters == {"V": {"CDa"}, "alpha": {"CLa", "CLeta"}, "q": {"Cma", "Cmq", "Cmeta"}, "theta": set()}
-    n = setup.struct.n_free  # 6 derivatives, x0_q, bias_nz
-    for coupling, n_colours in (("coupled", 7), ("q decoupled", 4), ("decoupled", 4)):
-        c = resolve_coupling(coupling, model.states)
-        pl = S.plan(sp, c, 0, n)
-        assert pl.n_colours == n_colours, coupling
-        moved = sp.groups_moved(c, 0, n)
-        assert pl.colours[-1] == -1 and not moved[-1]  # the output bias moves no state
-        for a in range(n):
-            for b in range(a + 1, n):
-                if moved[a] & moved[b]:
-                    assert pl.colours[a] != pl.colours[b]
+    prep = _problem(model, [BM.longitudinal_maneuver(n=120)], BM.longitudinal_start(),
+                    dict(initial_states=["q"], output_biases=["nz"]))
+    sp = prep.problem.sparsity
+    names = prep.problem.parameter_names  # 6 derivatives, x0_q[...], bias_nz[...]
+    enters = {s: {names[k] for k, on in enumerate(sp.rows[i]) if on} for i, s in enumerate(model.states)}
+    x0q = names[6]
+    assert enters == {"V": {"CDa"}, "alpha": {"CLa", "CLeta"}, "q": {"Cma", "Cmq", "Cmeta", x0q}, "theta": set()}
+    colours, n_colours = sp.colouring()
+    assert n_colours == 4  # the q equation's three derivatives and its initial state
+    assert colours[-1] == -1  # the output bias enters no state equation
+    rows = np.asarray(sp.rows)
+    for a in range(len(names)):
+        for b in range(a + 1, len(names)):
+            if np.any(rows[:, a] & rows[:, b]):
+                assert colours[a] != colours[b]
+
+
+def test_a_parameter_with_no_effect_at_most_points_is_still_in_the_sparsity():
+    """Probing values would miss a dead-zone term; the program's dependencies do not."""
+    def f(x, u, p):
+        return jnp.stack([p["a"] * x[0] + p["k"] * jnp.maximum(x[0] - 10.0, 0.0) + u[0], p["b"] * x[1] + x[0]])
+
+    model = pj.Model(("x", "y"), ("u",), ("x", "y"), f, lambda x, u, p: x, {"a": -1.0, "k": 0.5, "b": -2.0})
+    t = np.arange(50) * 0.02
+    man = pj.Maneuver(t, {"u": np.sin(t)}, {"x": 0.1 * np.sin(t), "y": 0.1 * np.cos(t)})
+    sp = _problem(model, [man], None, None).problem.sparsity
+    assert sp.rows == ((True, True, False), (False, False, True))
 
 
 def _same_estimates(a, b, rel=1e-8, per_maneuver=True):
@@ -181,13 +154,7 @@ def test_estimate_structured_equals_dense_unstable_fighter():
 
 def test_estimate_structured_equals_dense_nonlinear_and_does_not_retrace():
     base = BM.longitudinal_model()
-    calls = []
-
-    def f(x, u, p):
-        calls.append(1)
-        return BM.state_fn(x, u, p)
-
-    model = pj.Model(base.states, base.inputs, base.outputs, f, base.output_fn, base.parameters)
+    model = pj.Model(base.states, base.inputs, base.outputs, BM.state_fn, base.output_fn, base.parameters)
     ms = [BM.longitudinal_maneuver(n=150, seed=3, name="a"),
           BM.longitudinal_maneuver(n=150, amplitude=-0.02, seed=4, name="b")]
     kw = dict(start=BM.longitudinal_start(), schedule=[("decoupled", 8)], initial_states=["alpha"],
@@ -196,9 +163,9 @@ def test_estimate_structured_equals_dense_nonlinear_and_does_not_retrace():
     structured = pj.estimate(model, ms, jacobian="structured", **kw)
     assert dense.status is pj.Status.CONVERGED, dense.summary()
     _same_estimates(dense, structured)
-    n = len(calls)
+    n = trace_counts()["solve"]
     pj.estimate(model, [m.with_outputs({"q": m.outputs["q"] + 1e-4}) for m in ms], jacobian="structured", **kw)
-    assert len(calls) == n, "new data of the same shape retraced the structured estimation"
+    assert trace_counts()["solve"] == n, "new data of the same shape retraced the structured estimation"
 
 
 def test_bad_jacobian_option():

@@ -54,6 +54,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._integrate import TABLEAUS, integrator_step, rk_step
 from .._maneuver import Maneuver
 from .._model import Model, Parameter
 from ._atmosphere import isa
@@ -473,11 +474,7 @@ def _closed_loop(model_fns, params, x0, stick, u_trim, delta0, alpha0, dt, subst
 
     def sample(z, s):
         def sub(_, z):
-            k1 = f(z, s)
-            k2 = f(z + 0.5 * h * k1, s)
-            k3 = f(z + 0.5 * h * k2, s)
-            k4 = f(z + h * k3, s)
-            return z + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+            return rk_step(TABLEAUS["rk4"], lambda zi, c: f(zi, s), z, h)
 
         return jax.lax.fori_loop(0, substeps, sub, z), z
 
@@ -498,22 +495,16 @@ def _consistent_states(model, params, x0, U, dt, iterations):
     iteration. The result is an exact fixed point of the decoupled estimation: data without
     any model error, numerical ones included.
     """
-    masks = np.eye(x0.shape[0])
+    KO = jnp.eye(x0.shape[0])
 
     def f(x, y, u):
-        return model.derivative(x, y, u, params, masks)
+        return model.derivative(x, y, u, params, KO)
 
     def step(x, uu):
         u0, u1 = uu
-        um = 0.5 * (u0 + u1)
 
-        def phi(_, x1):
-            ym = 0.5 * (x + x1)
-            k1 = f(x, x, u0)
-            k2 = f(x + 0.5 * dt * k1, ym, um)
-            k3 = f(x + 0.5 * dt * k2, ym, um)
-            k4 = f(x + dt * k3, x1, u1)
-            return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        def phi(_, x1):  # the estimator's own step, with y = x linear over the interval
+            return integrator_step("rk4", f, x, dt, u0, u1, x, x1)
 
         x1 = jax.lax.fori_loop(0, iterations, phi, x)
         return x1, x1

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._integrate import TABLEAUS, rk_step_looped
 from ._airframe import FlightPoint
 from ._eom import N_RIGID
 from ._fcs import N_SURF, Aircraft, closed_loop_rhs
@@ -230,39 +231,19 @@ class FlightRecord(eqx.Module):
         return ch.stack(("eta_can", "eta1", "eta2", "eta3", "eta4", "eps"))
 
 
-_RK4_C = (0.0, 0.5, 0.5, 1.0)  # classical RK4
-_RK4_B = (1 / 6, 1 / 3, 1 / 3, 1 / 6)
-
-
 @eqx.filter_jit
 def _simulate(aircraft: Aircraft, tp: TrimPoint, maneuver: Maneuver3211):
     ns = maneuver.substeps
     h = maneuver.dt / ns
     stick = jnp.asarray(maneuver.stick_samples())
-    c, b = jnp.asarray(_RK4_C), jnp.asarray(_RK4_B)
-
-    def f(x, s):
-        return closed_loop_rhs(aircraft, x, s, tp.alpha, tp.delta_pitch, tp.thrust)
-
-    out_shape = jax.eval_shape(f, tp.x0, 0.0)
 
     def sample(x, s):
-        # One loop over the 4 RK4 stages of the ns sub-steps, so that the model is compiled
-        # once; the first stage is the derivative at the sample time and gives the outputs.
-        def stage(j, carry):
-            xs, acc, k, out = carry
-            i = j % 4
-            ki, aux = f(xs + c[i] * h * k, s)
-            out = jax.tree.map(lambda new, old: jnp.where(j == 0, new, old), (ki, aux), out)
-            acc = acc + b[i] * ki
-            last = i == 3
-            xs = jnp.where(last, xs + h * acc, xs)
-            acc = jnp.where(last, 0.0, acc)
-            return xs, acc, ki, out
+        # The stages of the ns sub-steps in one loop (the model compiles once); the
+        # first stage is the derivative at the sample time and gives the outputs.
+        def f(xs):
+            return closed_loop_rhs(aircraft, xs, s, tp.alpha, tp.delta_pitch, tp.thrust)
 
-        zeros = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), out_shape)
-        init = (x, jnp.zeros_like(x), jnp.zeros_like(x), zeros)
-        x_next, _, _, (xdot, aux) = jax.lax.fori_loop(0, 4 * ns, stage, init)
+        x_next, (xdot, aux) = rk_step_looped(TABLEAUS["rk4"], f, x, h, ns)
         return x_next, (x, xdot, aux)
 
     _, (xs, xdot, aux) = jax.lax.scan(sample, tp.x0, stick)

@@ -1,0 +1,138 @@
+"""From the compiled program's arrays to an :class:`EstimationResult`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import jax.numpy as jnp
+
+from ._oem import covariance
+from ._per_maneuver import qualified
+from ._problem import describe_divergence, split_qualified
+from ._results import EstimationResult, History, StageRecord
+from ._status import DIVERGED, SKIPPED, Status
+
+SINGULAR_RCOND = 1e-12  # smallest/largest eigenvalue of the scaled information matrix
+
+
+def to_result(setup, out, data) -> EstimationResult:
+    """The result of one estimation; ``out`` is the program's :class:`Solution` as numpy."""
+    problem, model = setup.problem, setup.problem.model
+    free, nf = problem.parameter_names, problem.n_free
+    theta = out.theta
+    params = dict(zip(problem.fixed, np.asarray(setup.fixed_values).tolist()))
+    params.update(dict(zip(free, theta.tolist())))
+    maneuver_params = {
+        m: {n: params.get(qualified(n, m), v) for n, v in vals.items()}
+        for m, vals in setup.maneuver_values.items()
+    }
+    params = {n: params[n] for n in model.parameter_names}
+    final = int(out.final)
+    records, fallback, divergence = _stages(setup, out, data, final)
+    history = _history(setup, out)
+
+    Mfi, cov = out.information, out.cov
+    singular = _singular(free, Mfi) if final >= 0 else []
+    status, message = _final_status(records, final, singular)
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0)) if final >= 0 else np.full(nf, np.nan)
+    if singular:  # CR bounds of the identifiable parameters only
+        keep = np.flatnonzero(~np.isin(np.array(free), singular))
+        cov = np.full((nf, nf), np.nan)
+        if keep.size:
+            cov[np.ix_(keep, keep)] = np.asarray(covariance(jnp.asarray(Mfi[np.ix_(keep, keep)])))
+        std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(std, std)
+        rel = 100.0 * std / np.abs(theta)
+    np.fill_diagonal(corr, 1.0)
+
+    e = [np.asarray(x) for x in out.residuals]
+    yhat = [np.asarray(d.Z) - x for d, x in zip(data, e)]
+    n_model = len(problem.free)
+    maneuver_std = {m: {} for m in setup.maneuver_values}
+    for q, sd in zip(problem.maneuver_free, std[n_model:]):
+        name, m = split_qualified(q)
+        maneuver_std[m][name] = float(sd)
+    R = np.asarray(out.R)
+    return EstimationResult(
+        model=model.name, free=problem.free, fixed=problem.fixed, params=params,
+        start={n: setup.start[n] for n in problem.free},
+        std=dict(zip(problem.free, std[:n_model].tolist())),
+        rel_std_pct=dict(zip(problem.free, rel[:n_model].tolist())),
+        maneuver_free=problem.maneuver_free, maneuver_params=maneuver_params, maneuver_std=maneuver_std,
+        correlation=corr, information=Mfi, R=R if problem.R_per_maneuver else R[0], outputs=model.outputs,
+        maneuvers=tuple(m.name for m in setup.maneuvers), residuals=tuple(e),
+        model_outputs=tuple(yhat), iterations=int(history.iteration[-1]) if len(history) else 0,
+        history=history, stages=tuple(records),
+        coupling=setup.schedule[final][0].label if final >= 0 else "none",
+        status=status, message=message, fallback=fallback, divergence=divergence,
+    )
+
+
+def _history(setup, out) -> History:
+    """One row per accepted iteration; a stage's row 0 re-evaluates its start under the new coupling."""
+    h = out.history
+    rows = int(h.rows)
+    stage = np.asarray(h.stage[:rows], dtype=int)
+    new_stage = np.r_[True, stage[1:] != stage[:-1]] if rows else np.zeros(0, bool)
+    iteration = np.cumsum(~new_stage) if rows else np.zeros(0, int)
+    return History(
+        iteration=iteration.astype(int), stage=stage,
+        coupling=tuple(setup.schedule[s][0].label for s in stage),
+        cost=np.asarray(h.cost[:rows]), det_R=np.asarray(h.det_R[:rows]),
+        step_norm=np.asarray(h.step_norm[:rows]),
+        params={n: np.asarray(h.theta[:rows, i]) for i, n in enumerate(setup.problem.free)},
+    )
+
+
+def _stages(setup, out, data, final):
+    """The stage records, the fallback text and where the (decisive) divergence happened."""
+    model = setup.problem.model
+    records, fallback, divergence = [], None, None
+    for s, (coupling, n_iter) in enumerate(setup.schedule):
+        code = int(out.stages.status[s])
+        status = Status.from_code(code)
+        msg = status.message
+        if code == DIVERGED:
+            where = _where(model, setup.maneuvers, data, out.stages.div, s)
+            msg = f"diverged: {where['text']}"
+            if divergence is None or s > final:
+                divergence = {**where, "stage": s, "coupling": coupling.label}
+            if s > 0 and final >= 0:
+                fallback = (
+                    f"stage {s} ({coupling.label}) diverged ({where['text']}); estimates are "
+                    f"from stage {final} ({setup.schedule[final][0].label})"
+                )
+        iterations = int(out.stages.iterations[s]) if code != SKIPPED else 0
+        records.append(StageRecord(coupling.label, coupling.group_names, n_iter, iterations, status.value, msg))
+    return records, fallback, divergence
+
+
+def _where(model, maneuvers, data, div, s) -> dict:
+    """Maneuver, time and state of the first diverged maneuver of stage s."""
+    idx = np.flatnonzero(div.maneuver[s])
+    m = int(idx[0]) if idx.size else 0
+    sample = int(div.sample[s][m])
+    t = float(data[m].t0 + sample * data[m].h)
+    return describe_divergence(model, maneuvers[m].name, t, sample, int(div.state[s][m]))
+
+
+def _singular(free, M) -> list[str]:
+    """Free parameters involved in a (near) singular information matrix."""
+    d = np.sqrt(np.clip(np.diag(M), 0, None))
+    if not np.all(np.isfinite(M)):
+        return list(free)
+    zero = [free[i] for i in np.flatnonzero(d <= 0)]
+    s = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
+    w, V = np.linalg.eigh(M * np.outer(s, s))
+    small = w < SINGULAR_RCOND * max(w.max(), 1e-300)
+    involved = {free[i] for j in np.flatnonzero(small) for i in np.flatnonzero(np.abs(V[:, j]) > 0.2)}
+    return sorted(set(zero) | involved, key=free.index)
+
+
+def _final_status(records, final, singular):
+    if final < 0:
+        return Status.DIVERGED, f"{records[0].message}; no estimation was possible"
+    if singular:
+        return Status.SINGULAR, f"{Status.SINGULAR.message}: {', '.join(singular)}"
+    return Status(records[final].status), records[final].message

@@ -1,0 +1,131 @@
+"""The one internal seam that tests and benchmarks may use beside the public API.
+
+It exposes the engine's own pieces on a problem set up exactly as
+:func:`ped_jax.estimate` sets it up, so that cross-checks (finite differences,
+the paper's sensitivity equations, dense against structured Jacobians) and
+benchmarks measure the code that estimates, not a copy of it::
+
+    from ped_jax._seam import prepare_problem, trace_counts
+    prep = prepare_problem(model, maneuvers, start=..., initial_states=[...])
+    r, J = prep.jacobian("decoupled", jacobian="structured")
+
+Nothing here is public API; it changes with the engine.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+from . import _simulate, _solve
+from ._coupling import resolve_coupling
+from ._estimate import _Options, _setup, run_setup
+from ._integrate import integrate
+from ._jacobian import errors_and_jacobian_z
+from ._problem import param_dict, residuals, simulate_data, weighted, weighted_jacobian
+
+__all__ = ["Prepared", "functions", "prepare_problem", "trace_counts", "integrate"]
+
+_DEFAULTS = dict(start=None, fixed=(), schedule=None, method="gauss-newton", covariance="diagonal",
+                 integrator="rk4", max_iterations=20, rtol=1e-6, divergence_factor=10.0,
+                 initial_states=None, output_biases=None, state_biases=None, R_per_maneuver=False,
+                 jacobian="dense")
+
+
+def trace_counts() -> dict[str, int]:
+    """How often each compiled program of ped_jax has been traced in this process."""
+    return {**_solve.TRACES, **_simulate.TRACES}
+
+
+@dataclasses.dataclass(frozen=True)
+class Prepared:
+    """A problem as :func:`ped_jax.estimate` prepares it: its setup and data arrays."""
+
+    setup: object
+    data: list
+
+    @property
+    def problem(self):
+        return self.setup.problem
+
+    @property
+    def z0(self):
+        return self.setup.z0
+
+    def KO(self, coupling):
+        """A coupling spec ("decoupled", a :class:`Coupling`, groups) as the KO array."""
+        return jnp.asarray(resolve_coupling(coupling, self.problem.model.states).KO, jnp.float64)
+
+    def theta(self, z=None):
+        return self.setup.tr.theta(self.problem.kinds, self.z0 if z is None else z)
+
+    def errors(self, coupling, z=None):
+        """Output errors and divergences per maneuver at z (default: the start)."""
+        return residuals(self.problem, self.KO(coupling), self.theta(z), self.setup.fixed_values, self.data)
+
+    def weighted_residual(self, coupling, z=None, W=None):
+        return weighted(self.errors(coupling, z)[0], self._W(W))
+
+    def jacobian(self, coupling, z=None, W=None, jacobian: str | None = None):
+        """Weighted residuals and their Jacobian in z, as the OEM iteration forms them."""
+        problem = self.problem if jacobian is None else self._with(jacobian)
+        z = self.z0 if z is None else z
+        es, _, Js = errors_and_jacobian_z(problem, self.KO(coupling), z, self.setup.tr,
+                                          self.setup.fixed_values, self.data)
+        W = self._W(W)
+        return weighted(es, W), weighted_jacobian(Js, W)
+
+    def simulate(self, coupling, params: dict, m: int = 0, freeze: bool = True):
+        """States, outputs and divergence of maneuver m with the model parameters ``params``."""
+        p = {**param_dict(self.problem, self.theta(), self.setup.fixed_values), **params}
+        return simulate_data(self.problem.model, self.KO(coupling), self.problem.method, self.data[m], p,
+                             freeze=freeze, theta=self.theta())
+
+    def run(self):
+        """The estimation itself (as :func:`ped_jax.estimate`)."""
+        return run_setup(self.setup, self.data)
+
+    def _W(self, W):
+        ny = len(self.problem.model.outputs)
+        return jnp.broadcast_to(jnp.eye(ny), (len(self.data), ny, ny)) if W is None else W
+
+    def _with(self, jacobian):
+        if jacobian == self.problem.jacobian:
+            return self.problem
+        if jacobian == "structured":
+            from ._structured import make_sparsity
+            return dataclasses.replace(self.problem, jacobian="structured",
+                                       sparsity=make_sparsity(self.problem, self.data))
+        return dataclasses.replace(self.problem, jacobian="dense", sparsity=None)
+
+
+def prepare_problem(model, maneuvers, **kwargs) -> Prepared:
+    """Set up a problem with :func:`ped_jax.estimate`'s keyword arguments."""
+    unknown = set(kwargs) - set(_DEFAULTS)
+    if unknown:
+        raise TypeError(f"prepare_problem: unknown arguments {sorted(unknown)}")
+    o = _Options(**{**_DEFAULTS, **kwargs})
+    setup, data = _setup(model, maneuvers, o)
+    return Prepared(setup, data)
+
+
+def functions(prep: Prepared) -> dict:
+    """Pure functions ``f(z, KO, W, tr, fixed, data)`` of the engine, for benchmarks to jit and time.
+
+    ``residual`` (weighted), ``jacobian_dense`` and ``jacobian_structured`` (weighted, in z):
+    the coupling KO is an argument, as in the estimator, so nothing is folded into constants.
+    """
+    dense, structured = prep._with("dense"), prep._with("structured")
+
+    def residual(z, KO, W, tr, fixed, data):
+        return weighted(residuals(dense, KO, tr.theta(dense.kinds, z), fixed, data)[0], W)
+
+    def jacobian(problem):
+        def J(z, KO, W, tr, fixed, data):
+            es, _, Js = errors_and_jacobian_z(problem, KO, z, tr, fixed, data)
+            return weighted_jacobian(Js, W)
+
+        return J
+
+    return {"residual": residual, "jacobian_dense": jacobian(dense), "jacobian_structured": jacobian(structured)}
