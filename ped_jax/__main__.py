@@ -18,7 +18,12 @@ def main(argv=None) -> int:
                       help="the small built-in linear demo instead of the paper's experiment")
     est = sub.add_parser("estimate", help="estimate from a TOML configuration file")
     est.add_argument("config", help="path of the CONFIG.toml")
-    est.add_argument("--out", default=None, help="output folder (overrides the config)")
+    est.add_argument("--out", default=None, help="output folder (overrides the config); checked before "
+                     "estimating: it must be writable and must not hold result.json or summary.txt of an "
+                     "earlier run unless --force is given")
+    est.add_argument("--force", action="store_true",
+                     help="overwrite result.json, summary.txt and the plots of an earlier run in the output "
+                     "folder (default: refuse, exit status 2)")
     est.add_argument("--quiet", action="store_true", help="no per-iteration progress")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(message)s", stream=sys.stdout)
@@ -40,7 +45,7 @@ def main(argv=None) -> int:
         return 0
     from ._cli import run_config
 
-    return run_config(args.config, out=args.out)
+    return run_config(args.config, out=args.out, force=args.force)
 
 
 if __name__ == "__main__":

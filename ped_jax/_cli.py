@@ -40,9 +40,17 @@ The configuration (all sections but ``[model]`` and ``[data]`` optional)::
 
 Paths of data files and model files are relative to the configuration file.
 It writes ``result.json``, ``summary.txt`` and the PNG plots into the output
-folder.  Exit status: 0 converged, 1 estimated but not converged (files still
-written), 2 a broken configuration or unreadable data (a message naming the key
-on stderr, no traceback).
+folder, each file atomically (complete or not at all).  The folder is checked
+before the estimation: one that is a file or cannot be written is an error, and
+so is one that holds ``result.json`` or ``summary.txt`` of an earlier run, unless
+``--force`` is given (then they are overwritten).
+
+Exit status: 0 converged, 1 estimated but not converged (files still written),
+2 a broken configuration, unreadable data or an unusable output folder (one line
+naming the key on stderr, no traceback, nothing estimated), 3 estimated but some
+output could not be written (the result is then saved to a temporary file whose
+path is printed, or printed itself), 130 interrupted (Ctrl-C) during the
+estimation (nothing written).
 """
 
 from __future__ import annotations
@@ -54,7 +62,9 @@ import logging
 import math
 import os
 import re
+import shutil
 import sys
+import tempfile
 import tomllib
 import warnings
 from collections.abc import Mapping
@@ -67,7 +77,8 @@ from ._model import Model, Parameter
 
 logger = logging.getLogger("ped_jax")
 
-EXIT_OK, EXIT_NOT_CONVERGED, EXIT_CONFIG = 0, 1, 2
+EXIT_OK, EXIT_NOT_CONVERGED, EXIT_CONFIG, EXIT_OUTPUT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+RESULT_FILES = ("result.json", "summary.txt")  # an earlier run's: refused unless --force
 SECTIONS = {"model", "data", "parameters", "estimation", "output"}
 LOADERS = ("csv", "ascii", "npz")
 _DATA_KEYS = {
@@ -78,6 +89,12 @@ _DATA_KEYS = {
 }
 _LOADER_ONLY = {"delimiter": ("csv",), "skip_rows": ("ascii",), "comment": ("csv", "ascii")}
 _OUTPUT_KEYS = {"dir": str, "plots": bool, "compare_start": bool, "reference": dict}
+_GROUPS = (list, dict, str)
+_ESTIMATION_KEYS = {  # TOML types of the keywords of estimate (the schedule is checked on its own)
+    "method": str, "covariance": str, "integrator": str, "jacobian": str, "R_per_maneuver": bool,
+    "max_iterations": int, "rtol": (int, float), "divergence_factor": (int, float),
+    "initial_states": _GROUPS, "output_biases": _GROUPS, "state_biases": _GROUPS,
+}
 _ENV = re.compile(r"\$\{(?P<name>[A-Za-z_][A-Za-z0-9_]*)(?::-(?P<default>[^}]*))?\}")
 
 
@@ -171,11 +188,15 @@ def _model(cfg: Mapping, base: Path) -> Model:
     options = _check_type("model.options", table.get("options", {}), dict)
     fn = _load_function("model.function", spec, base)
     try:
-        model = fn(**options)
+        inspect.signature(fn).bind(**options)
     except TypeError as err:
         raise ConfigError(f"model.options: {spec} does not accept these options: {err}") from None
-    except ValueError as err:
-        raise ConfigError(f"model.function: {spec} failed: {err}") from None
+    except ValueError:
+        pass  # no signature to check (a builtin): the call tells
+    try:
+        model = fn(**options)
+    except Exception as err:  # noqa: BLE001  (user code: report, do not crash)
+        raise ConfigError(f"model.function: {spec} failed: {_one_line(err)}") from None
     if not isinstance(model, Model):
         raise ConfigError(f"model.function: {spec} returned {type(model).__name__}, not a ped_jax.Model")
     return model
@@ -281,6 +302,9 @@ def _estimation(cfg: Mapping) -> dict:
     allowed = [n for n in sig.parameters if n not in ("model", "maneuvers", "start", "fixed")]
     _unknown("estimation", table, allowed)
     opts = dict(table)
+    for k, types in _ESTIMATION_KEYS.items():
+        if k in opts:
+            _check_type(f"estimation.{k}", opts[k], types)
     if "schedule" in opts:
         sched = opts["schedule"]
         if isinstance(sched, list):
@@ -296,7 +320,7 @@ def _estimation(cfg: Mapping) -> dict:
 
 # -- running ---------------------------------------------------------------------------------
 def load_config(path: str | os.PathLike) -> dict:
-    """The parsed TOML, with the top-level sections checked."""
+    """The parsed TOML (its keys are checked by :func:`prepare_config`)."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -308,15 +332,23 @@ def load_config(path: str | os.PathLike) -> dict:
         cfg = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"config: {str(path)!r} is not valid TOML: {err}") from None
-    _unknown("config", cfg, SECTIONS)
     return cfg
 
 
 def prepare(path: str | os.PathLike):
     """(model, maneuvers, estimate keyword arguments, output options) from a config file."""
     path = Path(path)
-    cfg = load_config(path)
-    base = path.resolve().parent
+    return prepare_config(load_config(path), path.resolve().parent)
+
+
+def prepare_config(cfg: Mapping, base: Path):
+    """:func:`prepare` on a parsed config; ``base`` is the folder relative paths start from.
+
+    Every key is checked (a :class:`ConfigError` names it); nothing is estimated.
+    """
+    if not isinstance(cfg, Mapping):
+        raise ConfigError(f"config: expected a table of sections, got {type(cfg).__name__}")
+    _unknown("config", cfg, SECTIONS)
     model = _model(cfg, base)
     params = _check_type("parameters", cfg.get("parameters", {}), dict)
     model = _with_parameters(model, params)
@@ -337,12 +369,36 @@ def prepare(path: str | os.PathLike):
     return model, maneuvers, opts, out
 
 
-def run_config(path: str | os.PathLike, out: str | os.PathLike | None = None) -> int:
+def _check_output_dir(key: str, outdir: Path, force: bool = False) -> None:
+    """Refuse, before estimating, an output folder that cannot be written or holds an earlier result."""
+    where = str(outdir)
+    if outdir.exists():
+        if not outdir.is_dir():
+            raise ConfigError(f"{key}: {where!r} is a file, not a folder")
+        if not os.access(outdir, os.W_OK | os.X_OK):
+            raise ConfigError(f"{key}: folder {where!r} is not writable")
+        earlier = [n for n in RESULT_FILES if (outdir / n).exists()]
+        if earlier and not force:
+            raise ConfigError(f"{key}: folder {where!r} already holds {earlier[0]} of an earlier run; "
+                              "pass --force to overwrite it, or choose another folder")
+        return
+    parent = outdir.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ConfigError(f"{key}: cannot create folder {where!r}: {str(parent)!r} is a file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{key}: cannot create folder {where!r}: {str(parent)!r} is not writable")
+
+
+def run_config(path: str | os.PathLike, out: str | os.PathLike | None = None, force: bool = False) -> int:
     """Run the estimation described by the TOML file ``path``; write the results.
 
-    ``out`` overrides ``[output] dir``.  Returns the exit status: 0 converged,
-    1 not converged (the files are still written), 2 configuration or data error
-    (reported on stderr, naming the key).
+    ``out`` overrides ``[output] dir``; ``force`` overwrites the result of an
+    earlier run there (else refused).  Returns the exit status (see the module
+    documentation): 0 converged, 1 not converged (the files are still written),
+    2 configuration, data or output folder error (reported on stderr, naming the
+    key), 3 estimated but not all output written, 130 interrupted.
     """
     path = Path(path)
     try:
@@ -351,7 +407,11 @@ def run_config(path: str | os.PathLike, out: str | os.PathLike | None = None) ->
             model, maneuvers, opts, outcfg = prepare(path)
         for w in caught:
             print(f"warning: {w.message}", file=sys.stderr)
-        outdir = Path(out) if out is not None else Path(_expand("output.dir", outcfg.get("dir", f"{path.stem}_results")))
+        if out is not None:
+            key, outdir = "--out", Path(out)
+        else:
+            key, outdir = "output.dir", Path(_expand("output.dir", outcfg.get("dir", f"{path.stem}_results")))
+        _check_output_dir(key, outdir, force)
         logger.info("model %r: %d parameters (%d free), %d maneuver(s)", model.name, len(model.parameters),
                     sum(p.free for p in model.parameters.values()), len(maneuvers))
         try:
@@ -359,27 +419,86 @@ def run_config(path: str | os.PathLike, out: str | os.PathLike | None = None) ->
         except (ValueError, TypeError) as err:
             raise ConfigError(f"estimation: {err}") from None
     except ConfigError as err:
-        print(f"ped_jax: error in {str(path)!r}: {err}", file=sys.stderr)
+        print(f"ped_jax: error in {str(path)!r}: {_one_line(err)}", file=sys.stderr)
         return EXIT_CONFIG
+    except KeyboardInterrupt:
+        print("ped_jax: interrupted; nothing written", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
-    outdir.mkdir(parents=True, exist_ok=True)
-    written = [outdir / "result.json", outdir / "summary.txt"]
-    result.to_json(written[0])
+    status = EXIT_OK if result.converged else EXIT_NOT_CONVERGED
     text = result.summary()
-    written[1].write_text(text + "\n")
     print(text)
+    written = _write_results(result, text, outdir)
+    if written is None:
+        return EXIT_OUTPUT
     if outcfg.get("plots", True):
-        from . import plot
-        from ._simulate import simulate
-
-        extra = None
-        if outcfg.get("compare_start", True):
-            start = {n: p.value for n, p in model.parameters.items()}
-            sims = simulate(model, maneuvers, params=start, coupling="coupled",
-                            integrator=opts.get("integrator", "rk4"))
-            extra = {"start values": s for s in (sims if isinstance(sims, list) else [sims])}
-            if len(maneuvers) > 1:  # one Simulation per maneuver, each under its own key
-                extra = {f"start values [{s.maneuver}]": s for s in sims}
-        written += plot.report(result, maneuvers, outdir, reference=outcfg.get("reference"), extra=extra)
+        try:
+            written += _plots(result, model, maneuvers, opts, outcfg, outdir)
+        except Exception as err:  # noqa: BLE001  (the estimation is kept whatever the plots do)
+            print(f"ped_jax: plots not written ({_one_line(err)}); "
+                  f"{', '.join(str(p) for p in written)} are", file=sys.stderr)
+            status = EXIT_OUTPUT
     print("\nwrote " + ", ".join(str(p) for p in written))
-    return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
+    return status
+
+
+def _write_results(result, text: str, outdir: Path) -> list[Path] | None:
+    """result.json, then summary.txt, each atomically; on failure the result is kept elsewhere (None)."""
+    json_text = result.to_json()
+    files = [(outdir / "result.json", json_text), (outdir / "summary.txt", text + "\n")]
+    try:
+        outdir.mkdir(parents=True, exist_ok=True)
+        for p, t in files:
+            _io.write_atomic(p, t)
+    except OSError as err:
+        _rescue(json_text, outdir, err)
+        return None
+    return [p for p, _ in files]
+
+
+def _rescue(json_text: str, outdir: Path, err: OSError) -> None:
+    """Keep a finished estimation that could not be written into ``outdir``."""
+    problem = f"ped_jax: cannot write into {str(outdir)!r} ({err.strerror or err})"
+    try:
+        fd, tmp = tempfile.mkstemp(prefix="ped_jax_result_", suffix=".json")
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(json_text)
+    except OSError:
+        print(f"{problem}, nor into a temporary file; the result JSON follows on stdout", file=sys.stderr)
+        print(json_text)
+        return
+    print(f"{problem}; the result is saved in {tmp}", file=sys.stderr)
+
+
+def _plots(result, model, maneuvers, opts, outcfg, outdir: Path) -> list[Path]:
+    """The plots, drawn in a temporary folder and moved in: no half-written PNG under its name."""
+    from . import plot
+    from ._simulate import simulate
+
+    extra = None
+    if outcfg.get("compare_start", True):
+        start = {n: p.value for n, p in model.parameters.items()}
+        sims = simulate(model, maneuvers, params=start, coupling="coupled",
+                        integrator=opts.get("integrator", "rk4"))
+        extra = {"start values": s for s in (sims if isinstance(sims, list) else [sims])}
+        if len(maneuvers) > 1:  # one Simulation per maneuver, each under its own key
+            extra = {f"start values [{s.maneuver}]": s for s in sims}
+    tmp = Path(tempfile.mkdtemp(dir=outdir, prefix=".plots."))
+    try:
+        drawn = plot.report(result, maneuvers, tmp, reference=outcfg.get("reference"), extra=extra)
+        moved = []
+        for f in drawn:
+            moved.append(outdir / Path(f).relative_to(tmp))
+            os.replace(f, moved[-1])
+        return moved
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _one_line(err: BaseException) -> str:
+    """The first line of an error's message; an error not ours with its type."""
+    lines = str(err).strip().splitlines()
+    text = lines[0] if lines else ""
+    if isinstance(err, ConfigError):
+        return text
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__

@@ -21,18 +21,20 @@ to convert on loading.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import os
 import re
+import tempfile
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from ._maneuver import Maneuver
+from ._maneuver import Maneuver, check_tolerance, label_map, real_array, real_number, unit_label, uniform_time
 
 __all__ = ["from_arrays", "from_dataframe", "load_ascii", "load_csv", "load_npz", "save_csv", "save_npz"]
 
@@ -87,17 +89,18 @@ def _build(
     time_tolerance: float,
 ) -> Maneuver:
     """Check time and channels (row = a function sample index -> row text)."""
-    units = dict(units or {})
-    for k, v in units.items():
-        if not isinstance(v, str):
-            raise TypeError(f"{source}: units[{k!r}] must be a string, got {v!r}")
-    scale = dict(scale or {})
-    for k, v in scale.items():
+    try:
+        units = label_map("units", units, unit_label)
+        scale = label_map("scale", scale, real_number)
+        time_tolerance = check_tolerance("time_tolerance", time_tolerance)
+        t_start = None if t_start is None else real_number("t_start", t_start)
+        t_end = None if t_end is None else real_number("t_end", t_end)
+    except (TypeError, ValueError) as err:
+        raise type(err)(f"{source}: {err}") from None
+    for k in scale:
         if k not in chans:
             raise ValueError(f"{source}: scale names channel {k!r}, which is not loaded; "
                              f"channels are {list(chans)}")
-        if not (isinstance(v, (int, float)) and math.isfinite(v)):
-            raise ValueError(f"{source}: scale[{k!r}] must be a finite number, got {v!r}")
     t = np.asarray(time, dtype=np.float64)
     if t.ndim != 1:
         raise ValueError(f"{source}: time channel {time_name!r} must be 1-D, got shape {t.shape}")
@@ -118,15 +121,15 @@ def _build(
             raise ValueError(f"{source}: channel {ch!r} has shape {np.shape(v)}, time has ({n},)")
 
     # time slice (inclusive), then the checks on what is kept
-    if t_start is not None and t_end is not None and float(t_end) < float(t_start):
+    if t_start is not None and t_end is not None and t_end < t_start:
         raise ValueError(f"{source}: time slice t_start = {t_start} > t_end = {t_end}")
     # slice edges match within the time-stamp tolerance (recorded 60.00002 is t = 60)
-    tol = 1e-9 + float(time_tolerance) * (float(np.median(np.abs(np.diff(t)))) if n > 1 else 0.0)
+    tol = 1e-9 + time_tolerance * (float(np.median(np.abs(np.diff(t)))) if n > 1 else 0.0)
     keep = np.ones(n, dtype=bool)
     if t_start is not None:
-        keep &= t >= float(t_start) - tol
+        keep &= t >= t_start - tol
     if t_end is not None:
-        keep &= t <= float(t_end) + tol
+        keep &= t <= t_end + tol
     idx = np.flatnonzero(keep)
     if idx.size < 2:
         raise ValueError(
@@ -145,23 +148,21 @@ def _build(
         k = lo + int(bad[0]) + 1
         raise ValueError(f"{source}: time channel {time_name!r} is not strictly increasing at "
                          f"{row(k)}: t = {float(t[k])} after t = {float(t[k - 1])}")
-    h = (ts[-1] - ts[0]) / (ts.size - 1)
-    dev = np.abs(dt - h)
-    k = int(dev.argmax())
-    if dev[k] > float(time_tolerance) * h + 1e-12:
+    grid, k = uniform_time(ts, time_tolerance)
+    if k is not None:
+        h = (ts[-1] - ts[0]) / (ts.size - 1)
         raise ValueError(
             f"{source}: time channel {time_name!r} is not uniformly sampled between {row(lo + k)} "
             f"and {row(lo + k + 1)}: "
             f"step {dt[k]:.9g} s (t = {ts[k]:.9g} -> {ts[k + 1]:.9g}) differs from the mean step "
             f"{h:.9g} s by more than {time_tolerance:g} relative"
         )
-    if dev[k] > 1e-9 * h:  # within the user's tolerance: put it on the uniform grid
-        ts = ts[0] + h * np.arange(ts.size)
+    ts = grid
     data = {}
     for ch, v in chans.items():
         v = np.asarray(v, dtype=np.float64)[lo:hi + 1]
         check_finite(ch, v, lo)
-        data[ch] = v * float(scale[ch]) if ch in scale else v
+        data[ch] = v * scale[ch] if ch in scale else v
 
     for ch, v in data.items():
         unit = units.get(ch)
@@ -178,7 +179,7 @@ def _build(
     try:
         return Maneuver(
             ts, {c: data[c] for c in inputs}, {c: data[c] for c in outputs},
-            name=name, initial_state=initial_state, units=out_units,
+            name=name, initial_state=initial_state, units=out_units, time_tolerance=time_tolerance,
         )
     except (TypeError, ValueError) as err:
         raise type(err)(f"{source}: {err}") from None
@@ -203,6 +204,28 @@ def _check_names(source: str, inputs, outputs, time_name: str):
     if not outputs and not inputs:
         raise ValueError(f"{source}: no channels requested (inputs and outputs are empty)")
     return inputs, outputs
+
+
+def _column_map(source: str, columns) -> dict:
+    if columns is None:
+        return {}
+    if not isinstance(columns, Mapping):
+        raise TypeError(f"{source}: columns must map channel names to column names or 1-based numbers, "
+                        f"got {columns!r}")
+    return dict(columns)
+
+
+def _units(source: str, units) -> dict[str, str]:
+    try:
+        return label_map("units", units, unit_label)
+    except (TypeError, ValueError) as err:
+        raise type(err)(f"{source}: {err}") from None
+
+
+def _text_option(source: str, field: str, value, one_char: bool = False) -> str:
+    if not isinstance(value, str) or (one_char and len(value) != 1):
+        raise TypeError(f"{source}: {field} must be {'one character' if one_char else 'a string'}, got {value!r}")
+    return value
 
 
 def _time_key(time, columns):
@@ -251,7 +274,7 @@ def from_arrays(
     """
     source = f"arrays {name!r}"
     names = _channel_list("names", names)
-    arr = np.asarray(data, dtype=np.float64)
+    arr = real_array(f"{source}: data", data)
     if arr.ndim == 1 and len(names) == 1:
         arr = arr[:, None]
     if arr.ndim != 2:
@@ -264,7 +287,7 @@ def from_arrays(
             raise ValueError(f"{source}: time channel {time!r} is not among the names {list(names)}")
         time_name, t = time, col[time]
     else:
-        time_name, t = "time", np.asarray(time, dtype=np.float64)
+        time_name, t = "time", real_array(f"{source}: time", time)
         if t.shape != (arr.shape[0],):
             raise ValueError(f"{source}: time has shape {t.shape} but data has {arr.shape[0]} rows")
     inputs, outputs = _check_names(source, inputs, outputs, time_name)
@@ -300,7 +323,7 @@ def from_dataframe(
     source = f"DataFrame {name!r}"
     if not hasattr(df, "columns") or not hasattr(df, "index"):
         raise TypeError(f"{source}: expected a pandas DataFrame, got {type(df).__name__}")
-    columns = dict(columns or {})
+    columns = _column_map(source, columns)
     labels = list(df.columns)
     time_name = "t" if time is None else str(time)
     inputs, outputs = _check_names(source, inputs, outputs, time_name)
@@ -368,11 +391,11 @@ def load_npz(
         inputs = meta.get("inputs", ()) if inputs is None else inputs
         outputs = meta.get("outputs", ()) if outputs is None else outputs
         time = meta.get("time", time) if time == "time" and "time" not in keys else time
-        units = {**meta.get("units", {}), **dict(units or {})}
+        units = {**meta.get("units", {}), **_units(source, units)}
         name = meta.get("name", Path(path).stem) if name is None else name
         if initial_state is None and meta.get("initial_state"):
             initial_state = meta["initial_state"]
-        columns = dict(columns or {})
+        columns = _column_map(source, columns)
         inputs, outputs = _check_names(source, inputs, outputs, time)
 
         def get(ch: str) -> np.ndarray:
@@ -411,6 +434,36 @@ def save_npz(maneuver: Maneuver, path: str | os.PathLike, time: str = "time") ->
     path = Path(path)
     with open(path, "wb") as f:
         np.savez(f, **arrays, **{_NPZ_META: np.array(json.dumps(meta))})
+    return path
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _umask()  # read once, at import: setting it is process-wide
+
+
+def write_atomic(path: str | os.PathLike, data: str | bytes) -> Path:
+    """Write ``data`` to ``path`` complete or not at all: a temporary file beside it, then a rename.
+
+    An interrupted or failed write leaves ``path`` as it was and no temporary file.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), 0o666 & ~_UMASK)  # as open() would create it, not mkstemp's 0600
+            f.write(data.encode("utf-8") if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
     return path
 
 
@@ -525,6 +578,9 @@ def load_csv(
     Rows in error messages are 1-based line numbers of the file.
     """
     source = _source(path)
+    columns = _column_map(source, columns)
+    delimiter = _text_option(source, "delimiter", delimiter, one_char=True)
+    comment = _text_option(source, "comment", comment)
     time_name, time_spec = _time_key(time, columns)
     inputs, outputs = _check_names(source, inputs, outputs, time_name)
     lines = _read_lines(path, source)
@@ -537,7 +593,6 @@ def load_csv(
     if not rows:
         raise ValueError(f"{source}: no data rows after the header (line {hline})")
     ncols = len(header)
-    columns = dict(columns or {})
     cols = {time_name: _column_index(source, time_name, time_spec, ncols, header)}
     for c in inputs + outputs:
         cols[c] = _column_index(source, c, columns.get(c, c), ncols, header)
@@ -547,7 +602,7 @@ def load_csv(
     lines_of = [ln for ln, _ in rows]
     t = data.pop(time_name)
     return _build(source, time_name, t, data, lambda k: f"line {lines_of[k]}", inputs, outputs,
-                  {**header_units, **dict(units or {})}, t_start, t_end,
+                  {**header_units, **_units(source, units)}, t_start, t_end,
                   Path(path).stem if name is None else name, initial_state, scale, time_tolerance)
 
 
@@ -587,6 +642,9 @@ def load_ascii(
     source = _source(path)
     if not isinstance(columns, Mapping):
         raise TypeError(f"{source}: columns must map channel names to 1-based column numbers")
+    comment = _text_option(source, "comment", comment)
+    if isinstance(skip_rows, bool) or not isinstance(skip_rows, (int, np.integer)) or skip_rows < 0:
+        raise TypeError(f"{source}: skip_rows must be an integer >= 0, got {skip_rows!r}")
     time_name, time_spec = _time_key(time, columns)
     inputs, outputs = _check_names(source, inputs, outputs, time_name)
     lines = _read_lines(path, source)

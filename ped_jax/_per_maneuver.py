@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from ._maneuver import Maneuver
+from ._maneuver import Maneuver, real_number
 from ._model import Model
 from ._problem import ManeuverData
 
@@ -43,7 +43,7 @@ def _spec(field: str, spec, allowed: Sequence[str], what: str) -> dict[str, floa
     for k, v in items:
         if k not in allowed:
             raise ValueError(f"{field}: {k!r} is not {what}; they are {list(allowed)}")
-        out[k] = None if v is None else float(v)
+        out[k] = None if v is None else real_number(f"{field}[{k!r}]", v)
     return out
 
 
@@ -68,7 +68,10 @@ def layout(
     sbs = _spec("state_biases", state_biases, model.states, "a state")
     start = dict(start or {})
     fixed = set(fixed)
-    names = ([f"x0_{s}" for s in x0s] + [f"bias_{o}" for o in obs] + [f"bias_{s}_dot" for s in sbs])
+    created = ([(f"x0_{s}", "initial_states", s) for s in x0s] + [(f"bias_{o}", "output_biases", o) for o in obs]
+               + [(f"bias_{s}_dot", "state_biases", s) for s in sbs])
+    _check_clashes(model, created)
+    names = [n for n, _, _ in created]
     if names:
         dup = sorted({m.name for m in maneuvers if [n.name for n in maneuvers].count(m.name) > 1})
         if dup:
@@ -111,6 +114,24 @@ def layout(
     lay = Layout(tuple(free), np.array(st, dtype=np.float64), np.array(sc, dtype=np.float64),
                  values, tuple(names))
     return lay, out, used
+
+
+def _check_clashes(model: Model, created) -> None:
+    """A model parameter named like a per-maneuver one would make start/fixed ambiguous (or two
+    per-maneuver ones alike: output 'q_dot' biased and state 'q' biased are both 'bias_q_dot')."""
+    seen: dict[str, tuple[str, str]] = {}
+    for name, field, target in created:
+        if name in seen:
+            raise ValueError(
+                f"{field}: {target!r} creates the per-maneuver parameter {name!r}, which "
+                f"{seen[name][0]} {seen[name][1]!r} creates too; rename the output or state"
+            )
+        seen[name] = (field, target)
+        if name in model.parameters:
+            raise ValueError(
+                f"{field}: {target!r} creates the per-maneuver parameter {name!r}, but model "
+                f"{model.name!r} has a parameter {name!r} too; rename the model parameter"
+            )
 
 
 def _rms(v: np.ndarray) -> float:

@@ -1,5 +1,8 @@
 """Bad input gives a ValueError / TypeError that names the field."""
 
+import json
+import re
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -130,3 +133,85 @@ def test_type_errors():
         pj.Parameter(2.0, bounds=(0, 1))
     with pytest.raises(ValueError, match=r"parameters\['k'\]: parameter value 2.0 is not inside its bounds"):
         pj.Model(("a",), (), ("a",), lambda x, u, p: x, lambda x, u, p: x, {"k": (2.0, (0, 1))})
+
+
+def test_maneuver_fields_named():
+    with pytest.raises(TypeError, match=r"initial_state\['q'\]: expected a real number, got 'a'"):
+        _man(initial_state={"q": "a"})
+    with pytest.raises(TypeError, match=r"initial_state: expected a mapping"):
+        _man(initial_state=[("q", 1.0, 2.0)])
+    with pytest.raises(TypeError, match=r"units: expected a mapping"):
+        _man(units="rad")
+    with pytest.raises(TypeError, match=r"units\['q'\]: a unit must be a string, got 1"):
+        _man(units={"q": 1})
+    with pytest.raises(TypeError, match=r"outputs\['q'\]: complex values are not allowed"):
+        _man(outputs={"alpha": np.zeros(50), "q": np.zeros(50) + 1e-3j})
+    with pytest.raises(TypeError, match=r"inputs\['de'\]: expected numbers, got <U1 values"):
+        _man(inputs={"de": ["a"] * 50})
+    with pytest.raises(TypeError, match=r"arrays 'maneuver': data: complex values"):
+        pj.from_arrays(T, np.zeros((50, 1), complex), ["q"], inputs=[], outputs=["q"])
+
+
+def test_parameter_fields_named():
+    with pytest.raises(ValueError, match=r"parameter bounds: expected \(lower, upper\), got \(0,\)"):
+        pj.Parameter(1.0, bounds=(0,))
+    with pytest.raises(TypeError, match=r"parameter bounds: the upper bound: expected a real number, got .10."):
+        pj.Parameter(1.0, bounds=(0, "10"))
+    with pytest.raises(TypeError, match=r"parameter free: expected True or False, got 'no'"):
+        pj.Parameter(1.0, free="no")
+    with pytest.raises(TypeError, match=r"parameters\['k'\]: parameter value: expected a real number, got 'a'"):
+        pj.Model(("a",), (), ("a",), lambda x, u, p: x, lambda x, u, p: x, {"k": "a"})
+    assert pj.Parameter(jnp.float64(2.0), bounds=(0, np.inf)).value == 2.0  # a JAX scalar becomes a float
+
+
+def test_model_function_errors_say_which_function_and_why():
+    def branchy(x, u, p):
+        if x[0] > 0:  # a Python if on a traced value
+            return x
+        return -x
+
+    cases = [
+        (lambda x, u, p: [x[0], x[1], x[2]], TypeError, r"state_fn: must return a JAX array of shape \(3,\) "
+                                                        r"for the 3 states, got list"),
+        (lambda x, u, p: None, TypeError, r"state_fn: must return a JAX array of shape \(3,\) .* got None"),
+        (branchy, TypeError, r"state_fn: must be traceable by JAX: .*Python if"),
+        (lambda x, u, p: np.sin(x), TypeError, r"state_fn: must be pure JAX: .*use jax.numpy"),
+        (lambda x, u, p: x @ jnp.ones((4, 4)), ValueError, r"state_fn: failed when called as state_fn\(x, u, p\) "
+                                                          r"with x of shape \(3,\)"),
+    ]
+    for fn, kind, message in cases:
+        with pytest.raises(kind, match=message):
+            pj.Model(("a", "b", "c"), (), ("a",), fn, lambda x, u, p: x[:1], {"k": 1.0})
+    with pytest.raises(ValueError, match=r"F: the callable returns shape \(2, 2\) \(4 entries\), expected a 3x3"):
+        pj.LinearModel(("a", "b", "c"), ("u",), ("a",), {"k": 1.0}, F=lambda p: jnp.eye(2))
+    with pytest.raises(ValueError, match=r"G: the callable must return a real 3x1 array, got NoneType"):
+        pj.LinearModel(("a", "b", "c"), ("u",), ("a",), {"k": 1.0}, F=lambda p: jnp.eye(3), G=lambda p: None)
+    with pytest.raises(TypeError, match=r"F\[0\]\[1\]: expected a real number, got None"):
+        pj.LinearModel(("a", "b"), ("u",), ("a",), {"k": 1.0}, F=[["k", None], [0, 1]])
+    with pytest.raises(ValueError, match=r"F: entry '--k' is not a parameter name"):
+        pj.LinearModel(("a", "b"), ("u",), ("a",), {"k": 1.0}, F=[["k", "--k"], [0, 1]])
+
+
+def test_from_json_on_broken_files_names_the_file(tmp_path):
+    man = H.stable_maneuver(n=50)
+    good = pj.estimate(H.stable_model(), man, schedule=[("coupled", 2)]).to_json()
+    d = json.loads(good)
+    del d["history"]
+    files = {
+        "truncated.json": (good[: len(good) // 2], r"is truncated \(line \d+"),
+        "text.json": ("these are not the results you are looking for", r"is not valid JSON"),
+        "incomplete.json": (json.dumps(d), r"is incomplete: missing key 'history'"),
+        "other.json": ('{"format": "something else"}', r"is not a ped_jax EstimationResult document"),
+        "binary.json": (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\xff\xfe", r"is not a text file"),
+    }
+    for name, (content, problem) in files.items():
+        path = tmp_path / name
+        path.write_bytes(content if isinstance(content, bytes) else content.encode())
+        with pytest.raises(ValueError, match=rf"from_json: file '{re.escape(str(path))}' {problem}"):
+            pj.EstimationResult.from_json(path)
+    with pytest.raises(ValueError, match=r"from_json: the JSON text is truncated"):
+        pj.EstimationResult.from_json(good[:100])
+    with pytest.raises(ValueError, match=r"from_json: 'hello' is neither JSON text .* nor an existing file"):
+        pj.EstimationResult.from_json("hello")
+    with pytest.raises(FileNotFoundError, match=r"from_json: file '.*none.json' not found"):
+        pj.EstimationResult.from_json(tmp_path / "none.json")

@@ -1,10 +1,15 @@
 """The TOML-driven CLI end to end on simulated data, and its messages for broken configs."""
 
+import errno
+import functools
 import json
 import logging
 import os
+import re
+import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 from pathlib import Path
 
@@ -12,6 +17,7 @@ import numpy as np
 import pytest
 
 import ped_jax as pj
+from ped_jax import _cli
 from ped_jax._cli import run_config
 import helpers as H
 
@@ -33,6 +39,13 @@ def data_dir(tmp_path_factory):
         def make(name="from a file"):
             m = helpers.stable_model()
             return m
+    """))
+    (d / "badmodel.py").write_text(textwrap.dedent("""
+        def boom():
+            raise RuntimeError("no wings")
+
+        def typo():
+            return len(3)  # a TypeError inside the factory, not a bad option
     """))
     return d
 
@@ -140,6 +153,14 @@ BROKEN = [
     ("bad coupling", lambda s: s.replace('["coupled", 20]', '["sideways", 20]'), "estimation: schedule[1]"),
     ("output typo", lambda s: s.replace('dir = "unused_out"', 'folder = "x"'), "output.folder: unknown key"),
     ("reference name", lambda s: s.replace("reference = { Za", "reference = { Zq"), "output.reference.Zq"),
+    ("factory raises", lambda s: s.replace("helpers:stable_model", "badmodel.py:boom"),
+     "model.function: badmodel.py:boom failed: RuntimeError: no wings"),
+    ("factory TypeError", lambda s: s.replace("helpers:stable_model", "badmodel.py:typo"),
+     "model.function: badmodel.py:typo failed: TypeError:"),
+    ("rtol text", lambda s: s.replace('method = "gauss-newton"', 'method = "gauss-newton"\nrtol = "tight"'),
+     "estimation.rtol: expected"),
+    ("max_iterations float", lambda s: s.replace('method = "gauss-newton"', 'method = "gauss-newton"\nmax_iterations = 2.5'),
+     "estimation.max_iterations: expected an integer"),
 ]
 
 
@@ -201,3 +222,103 @@ def test_python_m_ped_jax_shows_progress(data_dir, tmp_path):
     assert "coupled        iteration  1  cost" in proc.stdout and "det R" in proc.stdout
     assert "status: converged" in proc.stdout
     assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["result.json", "summary.txt"]
+
+
+# -- the output folder: checked first, written atomically, a finished estimation never lost ----------
+def _quick(d: Path, name: str) -> Path:
+    """A short coupled run without plots."""
+    body = GOOD.format(t_end=2.98, **START).replace('[["decoupled", 3], ["coupled", 20]]', '"coupled"')
+    return _config(d, body.replace('dir = "unused_out"', "plots = false"), name)
+
+
+@functools.wraps(pj.estimate)  # the config check reads estimate's signature
+def _refuse_to_estimate(*args, **kwargs):
+    raise AssertionError("estimated although the output folder is unusable")
+
+
+def _one_error_line(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    return err
+
+
+def test_unusable_output_folder_is_refused_before_estimating(data_dir, tmp_path, capsys, monkeypatch):
+    cfg = _quick(data_dir, "quick_refused.toml")
+    monkeypatch.setattr(_cli, "estimate", _refuse_to_estimate)
+    a_file = tmp_path / "taken.txt"
+    a_file.write_text("not a folder")
+    for out, problem in [(a_file, "is a file, not a folder"), (a_file / "sub", "is a file")]:
+        assert run_config(cfg, out=out) == 2
+        err = _one_error_line(capsys)
+        assert "--out: " in err and repr(str(out)) in err and problem in err, err
+    monkeypatch.setattr(os, "access", lambda *a, **k: False)  # unwritable (the tests may run as root)
+    assert run_config(cfg, out=tmp_path / "new" / "deeper") == 2
+    assert "cannot create folder" in _one_error_line(capsys)
+    assert run_config(cfg, out=tmp_path) == 2
+    assert "is not writable" in _one_error_line(capsys)
+    assert not (tmp_path / "new").exists() and a_file.read_text() == "not a folder"
+
+
+def test_earlier_result_is_refused_unless_force(data_dir, tmp_path, capsys, monkeypatch):
+    cfg = _quick(data_dir, "quick_force.toml")
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "result.json").write_text("{an earlier run}")
+    with monkeypatch.context() as m:
+        m.setattr(_cli, "estimate", _refuse_to_estimate)
+        assert run_config(cfg, out=out) == 2
+    err = _one_error_line(capsys)
+    assert "already holds result.json of an earlier run; pass --force" in err
+    assert (out / "result.json").read_text() == "{an earlier run}"
+    assert run_config(cfg, out=out, force=True) == 0, capsys.readouterr().err
+    assert pj.EstimationResult.from_json(out / "result.json").converged
+    assert sorted(p.name for p in out.iterdir()) == ["result.json", "summary.txt"]  # no temporary files
+
+
+def test_a_failed_write_keeps_the_estimation(data_dir, tmp_path, capsys, monkeypatch):
+    cfg = _quick(data_dir, "quick_full.toml")
+
+    def disk_full(path, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(_cli._io, "write_atomic", disk_full)
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    assert run_config(cfg, out=tmp_path / "o") == 3
+    err = capsys.readouterr().err
+    saved = re.search(r"cannot write into .*No space left on device.*; the result is saved in (\S+)", err)
+    assert saved, err
+    assert pj.EstimationResult.from_json(saved.group(1)).converged
+    assert not (tmp_path / "o" / "result.json").exists()
+
+
+def test_the_result_is_printed_when_no_file_can_be_written(tmp_path, capsys, monkeypatch):
+    def no_temp(*a, **k):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(tempfile, "mkstemp", no_temp)
+    _cli._rescue('{"format": "x"}', tmp_path, OSError(errno.ENOSPC, "No space left on device"))
+    printed = capsys.readouterr()
+    assert printed.out.strip() == '{"format": "x"}'
+    assert "nor into a temporary file; the result JSON follows on stdout" in printed.err
+
+
+def test_sigint_during_estimation_leaves_no_partial_result(data_dir, tmp_path):
+    cfg = _config(data_dir, GOOD.format(t_end=5.98, **START).replace('dir = "unused_out"', "plots = true"),
+                  "sigint.toml")
+    out = tmp_path / "o"
+    proc = subprocess.Popen([sys.executable, "-m", "ped_jax", "estimate", str(cfg), "--out", str(out)],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")]),
+                                 "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"})
+    for line in proc.stdout:  # logged just before the estimation starts
+        if re.match(r"model .*: \d+ parameters", line):
+            break
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    if (out / "result.json").exists():  # the signal came too late: then the files are complete
+        assert pj.EstimationResult.from_json(out / "result.json").iterations > 0
+    else:
+        assert proc.returncode == 130 and "interrupted; nothing written" in err, (proc.returncode, err)
+    leftovers = [p.name for p in out.iterdir() if p.name.startswith(".")] if out.exists() else []
+    assert not leftovers

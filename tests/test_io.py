@@ -101,6 +101,24 @@ def test_time_slice_and_jitter(tmp_path):
         pj.load_ascii(p, {"t": 1, "u": 2, "y": 3}, ["u"], ["y"], time_tolerance=1e-6)
 
 
+def test_maneuver_accepts_the_loaders_jitter_and_regrids_the_same_way():
+    t = np.round(np.arange(200) / 75.0, 5)  # 75 Hz as a recorder prints it: 0.01333, 0.02667, ...
+    y = np.sin(t)
+    m = pj.Maneuver(t, {}, {"y": y})  # was: "non-uniform sampling"
+    loaded = pj.from_arrays(t, y, ["y"], inputs=[], outputs=["y"])
+    np.testing.assert_array_equal(m.time, loaded.time)
+    np.testing.assert_allclose(np.diff(m.time), 1 / 75.0, rtol=1e-4)
+    assert np.ptp(np.diff(m.time)) < 1e-15  # on the uniform grid
+    assert not m.time.flags.writeable
+    t[50] += 0.002  # 15 % of a step: beyond the tolerance, for both
+    with pytest.raises(ValueError, match=r"time: non-uniform sampling at sample 50: .*time_tolerance = 0.001"):
+        pj.Maneuver(t, {}, {"y": y})
+    with pytest.raises(ValueError, match=r"not uniformly sampled between sample 49"):
+        pj.from_arrays(t, y, ["y"], inputs=[], outputs=["y"])
+    strict = pj.Maneuver(0.02 * np.arange(5), {}, {"y": np.zeros(5)}, time_tolerance=0.0)
+    assert strict.n_samples == 5
+
+
 def test_dataframe_with_pandas(man):
     pd = pytest.importorskip("pandas")
     df = pd.DataFrame({"time": man.time, "elev": man["de"], "alpha": man["alpha"], "q": man["q"]})
