@@ -114,7 +114,7 @@ def _where(model, maneuvers, data, div, s) -> dict:
     m = int(idx[0]) if idx.size else 0
     sample = int(div.sample[s][m])
     t = float(data[m].t0 + sample * data[m].h)
-    return describe_divergence(model, maneuvers[m].name, t, sample, int(div.state[s][m]))
+    return describe_divergence(model, maneuvers[m].name, t, sample, int(div.state[s][m]), int(div.cause[s][m]))
 
 
 def _singular(free, M) -> list[str]:

@@ -67,6 +67,8 @@ class Coupling:
         ``Coupling.decouple(states, "q")`` is the paper's "q equation decoupled".
         """
         states = _check_states(states)
+        if not isinstance(decoupled, (str, Iterable)):
+            raise TypeError(f"decoupled states: expected a state name or a list of names, got {decoupled!r}")
         names = [decoupled] if isinstance(decoupled, str) else list(decoupled)
         idx = [_index(states, s, "decoupled states") for s in names]
         rest = tuple(i for i in range(len(states)) if i not in idx)
@@ -76,6 +78,8 @@ class Coupling:
     def from_groups(cls, states: Sequence[str], groups: Iterable[Iterable[str]]) -> Coupling:
         """From groups of state names; states named in no group form groups of one."""
         states = _check_states(states)
+        if isinstance(groups, str) or not isinstance(groups, Iterable):
+            raise TypeError(f"coupling groups: expected a list of groups of state names, got {groups!r}")
         groups = list(groups)
         for grp in groups:
             if isinstance(grp, str) or not isinstance(grp, Iterable):
@@ -89,8 +93,8 @@ class Coupling:
     def from_matrix(cls, states: Sequence[str], KO, KOI=None) -> Coupling:
         """From a 0/1 matrix KO (and optionally KOI), checked against rules (2b)-(2e)."""
         states = _check_states(states)
-        KO = np.asarray(KO)
         n = len(states)
+        KO = _matrix("KO", KO, n)
         if KO.shape != (n, n):
             raise ValueError(f"KO: shape {KO.shape} does not match {n} states")
         bad = np.argwhere((KO != 0) & (KO != 1))
@@ -112,7 +116,7 @@ class Coupling:
                     f"KO[{i},{j}] = KO[{i},{k}] = 1 but KO[{j},{k}] = 0 (i,j,k = {i},{j},{k})"
                 )
         if KOI is not None:
-            KOI = np.asarray(KOI)
+            KOI = _matrix("KOI", KOI, n)
             if KOI.shape != (n, n):
                 raise ValueError(f"KOI: shape {KOI.shape} does not match {n} states")
             bad = np.argwhere(KOI != 1 - KO)
@@ -225,6 +229,17 @@ def resolve_coupling(spec, states: Sequence[str]) -> Coupling:
     if isinstance(spec, Iterable):
         return Coupling.from_groups(states, spec)
     raise TypeError(f"coupling: expected a Coupling, a string or groups, got {type(spec).__name__}")
+
+
+def _matrix(field: str, value, n: int) -> np.ndarray:
+    """A square numeric matrix, or an error naming the field."""
+    try:
+        out = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{field}: expected a {n}x{n} matrix of 0s and 1s, got {value!r}") from None
+    if out.shape != (n, n):
+        raise ValueError(f"{field}: shape {out.shape} does not match {n} states")
+    return out
 
 
 def _check_states(states) -> tuple[str, ...]:

@@ -17,15 +17,20 @@ import jax.numpy as jnp
 
 from ._types import Array, Bool, Float, Int
 
-OVERFLOW = 1e30  # |x| beyond this is overflow, whatever the limits
+OVERFLOW = 1e30  # |x| beyond this times the state's own scale is overflow, whatever the limits
+# Why a simulation diverged (Divergence.cause), each with the words a report uses.
+CAUSES = ("", "its equation returned NaN or inf", "overflow", "past its state limit",
+          "ran away from its measurement", "the model outputs are not finite")
+NONFINITE, OVERFLOWED, LIMIT, RUNAWAY, OUTPUTS = 1, 2, 3, 4, 5
 
 
 class Divergence(eqx.Module):
-    """Where a simulation diverged: flag, first divergent sample, state (or -1)."""
+    """Where and why a simulation diverged: flag, first divergent sample, state (or -1), cause."""
 
     diverged: Bool[Array, ""]
     sample: Int[Array, ""]
     state: Int[Array, ""]
+    cause: Int[Array, ""]
 
 
 class Tableau(NamedTuple):
@@ -50,8 +55,11 @@ TABLEAUS = {
 METHODS = tuple(TABLEAUS)
 
 
-def rk_step(tableau: Tableau, f: Callable, x, h):
-    """One step of ``x' = f(x, c)``; ``c`` is the (static) node of the stage in [0, 1]."""
+def rk_step(tableau: Tableau, f: Callable, x, h, slopes: bool = False):
+    """One step of ``x' = f(x, c)``; ``c`` is the (static) node of the stage in [0, 1].
+
+    With ``slopes``, returns the stage slopes k_i too.
+    """
     ks, k = [], None
     for i, c in enumerate(tableau.c):
         xi = x if i == 0 else (x + h * k if tableau.a[i] == 1.0 else x + tableau.a[i] * h * k)
@@ -62,7 +70,8 @@ def rk_step(tableau: Tableau, f: Callable, x, h):
         if w:
             term = k if w == 1 else w * k
             total = term if total is None else total + term
-    return x + (h / tableau.den) * total if tableau.den != 1.0 else x + h * total
+    x_new = x + (h / tableau.den) * total if tableau.den != 1.0 else x + h * total
+    return (x_new, ks) if slopes else x_new
 
 
 def rk_step_looped(tableau: Tableau, f: Callable, x, h, n_sub: int = 1):
@@ -103,9 +112,9 @@ def _at(c: float, v0, v1):
     return v0 + c * (v1 - v0)
 
 
-def integrator_step(method: str, f: Callable, x, h, u0, u1, y0, y1):
+def integrator_step(method: str, f: Callable, x, h, u0, u1, y0, y1, slopes: bool = False):
     """One step of ``x' = f(x, y, u)`` with u and y linear over the sample interval."""
-    return rk_step(TABLEAUS[method], lambda xi, c: f(xi, _at(c, y0, y1), _at(c, u0, u1)), x, h)
+    return rk_step(TABLEAUS[method], lambda xi, c: f(xi, _at(c, y0, y1), _at(c, u0, u1)), x, h, slopes)
 
 
 def integrate(
@@ -118,12 +127,15 @@ def integrate(
     runaway: Float[Array, " nx"],
     method: str = "rk4",
     freeze: bool = True,
+    overflow=OVERFLOW,
 ) -> tuple[Float[Array, "N nx"], Divergence]:
     """Integrate ``x' = f(x, y, u)`` over the samples.
 
-    ``limits`` bound |x|; ``runaway`` bounds |x - y| (inf where y is not measured).
-    The first violation is reported.  The state freezes at a non-finite value or
-    overflow always, and at any violation when ``freeze`` is set.
+    ``limits`` bound |x|; ``runaway`` bounds |x - y| (inf where y is not measured);
+    ``overflow`` (per state) bounds |x| always.  The first violation is reported
+    with its cause; a non-finite step names the state whose equation produced it
+    first (the earliest RK stage with a non-finite slope).  The state freezes at a
+    non-finite value or overflow always, and at any violation when ``freeze`` is set.
     """
     if method not in METHODS:
         raise ValueError(f"integrator: {method!r} is not one of {METHODS}")
@@ -131,23 +143,30 @@ def integrate(
     def body(carry, xs):
         x, div, frozen = carry
         k, u0, u1, y0, y1 = xs
-        x_new = integrator_step(method, f, x, h, u0, u1, y0, y1)
-        finite = jnp.isfinite(x_new)
-        hard = ~finite | (jnp.abs(x_new) > OVERFLOW)
-        ratio = jnp.maximum(jnp.abs(x_new) / limits, jnp.abs(x_new - y1) / runaway)
-        ratio = jnp.where(hard, jnp.inf, ratio)
-        bad = jnp.any(ratio > 1.0)
+        x_new, ks = integrator_step(method, f, x, h, u0, u1, y0, y1, slopes=True)
+        bad_k = jnp.stack([~jnp.isfinite(ki) for ki in ks])  # (stages, nx)
+        nonfinite = jnp.any(bad_k) | ~jnp.all(jnp.isfinite(x_new))
+        over = jnp.abs(x_new) > overflow
+        hard = nonfinite | jnp.any(over)
+        past = jnp.abs(x_new) / limits
+        away = jnp.abs(x_new - y1) / runaway
+        ratio = jnp.where(over | ~jnp.isfinite(x_new), jnp.inf, jnp.maximum(past, away))
+        bad = hard | jnp.any(ratio > 1.0)
+        culprit = jnp.argmax(bad_k[jnp.argmax(jnp.any(bad_k, axis=1))])
+        state = jnp.where(jnp.any(bad_k), culprit, jnp.argmax(ratio))
+        cause = jnp.select([nonfinite, jnp.any(over), past[state] > 1.0], [NONFINITE, OVERFLOWED, LIMIT], RUNAWAY)
         first = bad & ~div.diverged
         div = Divergence(
             diverged=div.diverged | bad,
             sample=jnp.where(first, k + 1, div.sample),
-            state=jnp.where(first, jnp.argmax(ratio), div.state),
+            state=jnp.where(first, state, div.state),
+            cause=jnp.where(first, cause, div.cause),
         )
-        frozen = frozen | jnp.any(hard) | (bad & freeze)
+        frozen = frozen | hard | (bad & freeze)
         x_out = jnp.where(frozen, x, x_new)
         return (x_out, div, frozen), x_out
 
-    div0 = Divergence(jnp.array(False), jnp.array(0), jnp.array(-1))
+    div0 = Divergence(jnp.array(False), jnp.array(0), jnp.array(-1), jnp.array(0))
     xs = (jnp.arange(U.shape[0] - 1), U[:-1], U[1:], Y[:-1], Y[1:])
     (_, div, _), X = jax.lax.scan(body, (x0, div0, jnp.array(False)), xs)
     return jnp.concatenate([x0[None], X]), div

@@ -76,11 +76,12 @@ class History(eqx.Module):
 
 
 class Divergences(eqx.Module):
-    """Per maneuver: diverged, first divergent sample, state (-1: an output)."""
+    """Per maneuver: diverged, first divergent sample, state (-1: an output), cause."""
 
     maneuver: Bool[Array, " M"]
     sample: Int[Array, " M"]
     state: Int[Array, " M"]
+    cause: Int[Array, " M"]
 
 
 class StageState(eqx.Module):
@@ -100,16 +101,27 @@ class StageState(eqx.Module):
     history: History
 
 
+def log_det(R):
+    """ln det R, robust to the data's scale: R = D C D with C the correlation matrix.
+
+    ln det R = 2 Σ ln d_i + 2 Σ ln L_ii (L the Cholesky factor of C), so that
+    outputs of 1e-100 or 1e100 do not under- or overflow as det R itself would.
+    """
+    d = jnp.sqrt(jnp.diagonal(R))
+    L = jnp.linalg.cholesky(R / (d[:, None] * d[None, :]))
+    return 2.0 * jnp.sum(jnp.log(d)) + 2.0 * jnp.sum(jnp.log(jnp.diagonal(L)))
+
+
 def ml_cost(es, W, R):
     """Negative log-likelihood Σ_m [1/2 Σ eᵀR⁻¹e + N_m/2 ln det R_m] (without 2π)."""
     r = weighted(es, W)
-    return 0.5 * jnp.sum(r * r) + 0.5 * sum(e.shape[0] * jnp.linalg.slogdet(R[m])[1] for m, e in enumerate(es))
+    return 0.5 * jnp.sum(r * r) + 0.5 * sum(e.shape[0] * log_det(R[m]) for m, e in enumerate(es))
 
 
 def mean_det(es, R):
     """det R; per maneuver, the sample-weighted geometric mean of the det R_m."""
     N = sum(e.shape[0] for e in es)
-    return jnp.exp(sum(e.shape[0] * jnp.linalg.slogdet(R[m])[1] for m, e in enumerate(es)) / N)
+    return jnp.exp(sum(e.shape[0] * log_det(R[m]) for m, e in enumerate(es)) / N)
 
 
 def _affine(z, args):
@@ -154,7 +166,8 @@ class Stage(eqx.Module):
             J_acc=jnp.full((n_res, n), jnp.nan), e_start=[jnp.zeros(d.Z.shape) for d in self.data],
             R=jnp.broadcast_to(jnp.eye(ny), (M, ny, ny)), k=jnp.array(0), n_acc=jnp.array(0),
             done=~active, status=jnp.where(active, MAX_ITERATIONS, SKIPPED),
-            div=Divergences(jnp.zeros(M, bool), jnp.zeros(M, int), jnp.full(M, -1)), history=history,
+            div=Divergences(jnp.zeros(M, bool), jnp.zeros(M, int), jnp.full(M, -1), jnp.zeros(M, int)),
+            history=history,
         )
         return state, static
 
@@ -225,7 +238,8 @@ class Stage(eqx.Module):
                 R=jnp.where(accept, R, c.R), k=k, n_acc=n_acc,
                 done=failed | converged | nonfinite | out_of_steps, status=status,
                 div=Divergences(pick(div_m, c.div.maneuver), pick(jnp.stack([d.sample for d in divs]), c.div.sample),
-                                pick(jnp.stack([d.state for d in divs]), c.div.state)),
+                                pick(jnp.stack([d.state for d in divs]), c.div.state),
+                                pick(jnp.stack([d.cause for d in divs]), c.div.cause)),
                 history=history,
             )
 

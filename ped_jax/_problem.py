@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._coupling import Coupling
-from ._integrate import METHODS, Divergence, integrate
+from ._integrate import CAUSES, METHODS, OUTPUTS, OVERFLOW, Divergence, integrate
 from ._maneuver import Maneuver
 from ._model import Model
 from ._types import Array, Float, Int
@@ -29,6 +29,7 @@ class ManeuverData(eqx.Module):
     t0: Float[Array, ""]
     limits: Float[Array, " nx"]
     runaway: Float[Array, " nx"]
+    overflow: Float[Array, " nx"]
     # Per-maneuver parameters: value = theta[idx] where idx >= 0, else the base value.
     x0_idx: Int[Array, " nx"]
     out_bias: Float[Array, " ny"]
@@ -198,6 +199,8 @@ def prepare(
         if unknown:
             raise ValueError(f"maneuver {m.name!r}: initial_state names unknown states {unknown}")
         meas = measured_channels(model, m)
+        if need_outputs:
+            _check_channels(m, sorted(set(model.outputs) | set(meas.values())))
         n, nx = m.n_samples, len(model.states)
         Y = np.zeros((n, nx))
         runaway = np.full(nx, np.inf)
@@ -218,24 +221,51 @@ def prepare(
                     f"channel {model.measurement_channel(s)!r} and no initial_state[{s!r}]"
                 )
         limits = np.array([model.state_limits.get(s, np.inf) for s in model.states])
+        # Overflow is relative to each state's own scale, so that data in any units work.
+        overflow = OVERFLOW * np.maximum(1.0, np.maximum(np.abs(Y).max(axis=0), np.abs(x0)))
         U = np.stack([m.inputs[c] for c in model.inputs], axis=1) if model.inputs else np.zeros((n, 0))
         Z = np.stack([m.outputs.get(c, np.zeros(n)) for c in model.outputs], axis=1)
         ny = len(model.outputs)
         out.append(ManeuverData(
             jnp.asarray(U), jnp.asarray(Z), jnp.asarray(Y), jnp.asarray(x0),
             jnp.asarray(m.dt), jnp.asarray(m.time[0]), jnp.asarray(limits), jnp.asarray(runaway),
-            x0_idx=jnp.full(nx, -1), out_bias=jnp.zeros(ny), out_bias_idx=jnp.full(ny, -1),
+            jnp.asarray(overflow), x0_idx=jnp.full(nx, -1), out_bias=jnp.zeros(ny), out_bias_idx=jnp.full(ny, -1),
             state_bias=jnp.zeros(nx), state_bias_idx=jnp.full(nx, -1),
         ))
     return out
 
 
-def describe_divergence(model: Model, maneuver: str, t: float, sample: int, state: int) -> dict:
-    """Where a simulation diverged: maneuver, time, sample, state name, and a text."""
+def describe_divergence(model: Model, maneuver: str, t: float, sample: int, state: int,
+                        cause: int = 0) -> dict:
+    """Where and why a simulation diverged: maneuver, time, sample, state name, cause, and a text."""
     name = model.states[state] if state >= 0 else None
-    what = f"state {name!r}" if name else "model outputs not finite"
+    why = CAUSES[int(cause)] if 0 < int(cause) < len(CAUSES) else ""
+    what = (f"state {name!r}" + (f" ({why})" if why else "")) if name else "model outputs not finite"
     return {"maneuver": maneuver, "time_s": float(t), "sample": int(sample), "state": name,
-            "text": f"maneuver {maneuver!r} at t = {t:.4f} s, {what}"}
+            "cause": why or None, "text": f"maneuver {maneuver!r} at t = {t:.4f} s, {what}"}
+
+
+# Outputs whose rms lies outside this range have variances float64 cannot hold with
+# room to spare (R, det R and the weights would under- or overflow).
+SCALE_RANGE = (1e-120, 1e120)
+
+
+def _check_channels(m: Maneuver, channels) -> None:
+    """Channels the estimation reads: not dead (constant), and of a scale float64 can weigh."""
+    for c in channels:
+        v = m.outputs[c]
+        if np.ptp(v) == 0.0:
+            raise ValueError(
+                f"maneuver {m.name!r}: channel {c!r} is constant ({v[0]:g}) over the whole maneuver: a dead "
+                "sensor carries no information; fix the record, or drop the channel from the model's outputs"
+            )
+        rms = float(np.sqrt(np.mean(np.square(v / np.abs(v).max())))) * float(np.abs(v).max())
+        if not SCALE_RANGE[0] <= rms <= SCALE_RANGE[1]:
+            raise ValueError(
+                f"maneuver {m.name!r}: channel {c!r} has an rms of {rms:.3g}, outside the "
+                f"{SCALE_RANGE[0]:g} .. {SCALE_RANGE[1]:g} that float64 variances can hold; rescale it "
+                "(e.g. convert it to other units on loading)"
+            )
 
 
 def check_coupling(model: Model, maneuvers: Sequence[Maneuver], coupling: Coupling) -> None:
@@ -267,7 +297,7 @@ def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True
         def f(x, y, u):
             return model.derivative(x, y, u, p, ko) + state_bias
 
-        return integrate(f, x0, d.U, d.Y, d.h, d.limits, d.runaway, method, freeze)
+        return integrate(f, x0, d.U, d.Y, d.h, d.limits, d.runaway, method, freeze, d.overflow)
 
     if KO is None:
         X, div = run(None)
@@ -283,6 +313,7 @@ def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True
         diverged=div.diverged | bad_out,
         sample=jnp.where(div.diverged, div.sample, jnp.where(bad_out, first_bad, div.sample)),
         state=jnp.where(div.diverged, div.state, jnp.where(bad_out, -1, div.state)),
+        cause=jnp.where(div.diverged, div.cause, jnp.where(bad_out, OUTPUTS, div.cause)),
     )
     return X, jnp.where(jnp.isfinite(Yhat), Yhat, 0.0), div
 

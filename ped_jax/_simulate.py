@@ -97,7 +97,7 @@ def simulate(
         info, msg = None, "no divergence"
         if bool(div.diverged):
             k = int(div.sample)
-            info = describe_divergence(model, m.name, m.time[k], k, int(div.state))
+            info = describe_divergence(model, m.name, m.time[k], k, int(div.state), int(div.cause))
             msg = f"diverged: {info.pop('text')}"
         sims.append(Simulation(m.name, c.label, m.time, X, Y, model.states, model.outputs,
                                bool(div.diverged), msg, info))

@@ -69,7 +69,8 @@ def solve(problem: Problem, method: str, capacity: int, settings: Settings, sche
                       jnp.full(capacity, jnp.nan), jnp.full(capacity, jnp.nan),
                       jnp.full(capacity, -1), jnp.array(0))
     records = StageRecords(jnp.full(S, SKIPPED), jnp.zeros(S, int), jnp.full((S, M, ny, ny), jnp.nan),
-                           Divergences(jnp.zeros((S, M), bool), jnp.zeros((S, M), int), jnp.full((S, M), -1)))
+                           Divergences(jnp.zeros((S, M), bool), jnp.zeros((S, M), int), jnp.full((S, M), -1),
+                                       jnp.zeros((S, M), int)))
 
     def body(s, carry):
         z, active, final, history, rec, kept = carry

@@ -248,8 +248,6 @@ def test_coupling(states, how, data):
         np.testing.assert_array_equal(c.KO + c.KOI, np.ones_like(c.KO))
 
 
-@pytest.mark.xfail(strict=True, reason="ped_jax/_coupling.py (owned by the engine rewrite) passes these "
-                                       "errors through without the field name")
 @pytest.mark.parametrize("call", [
     lambda: pj.Coupling.from_groups(STATES, 5),
     lambda: pj.Coupling.decouple(STATES, 5),
@@ -257,7 +255,9 @@ def test_coupling(states, how, data):
     lambda: pj.Coupling.from_matrix(STATES, np.eye(3), KOI=[[0, 1, 1], [1], [1, 1, 0]]),
 ], ids=["groups not iterable", "decoupled not iterable", "ragged KO", "ragged KOI"])
 def test_coupling_junk_types_name_the_field(call):
-    check(call, *COUPLING_FIELDS)
+    with pytest.raises((ValueError, TypeError)) as err:
+        call()
+    assert str(err.value).startswith(COUPLING_FIELDS), str(err.value)
 
 
 # -- loaders ----------------------------------------------------------------------------------------
