@@ -15,7 +15,7 @@ demo: $(BIN)/python
 	$(BIN)/python -m ped_jax demo
 
 test: $(BIN)/python
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto
 
 clean:
 	rm -rf $(VENV) ped_jax_demo

@@ -133,9 +133,9 @@ class Problem:
 
         self.fns = {
             "residual": jax.jit(r),
-            "jacobian_dense": jax.jit(f["jacobian_dense"]),
+            "jacobian_dense": jax.jit(lambda *a: f["jacobian_dense"](*a)[1]),
             "jacobian_dense_solver": jax.jit(solver_view(r)),
-            "jacobian_structured": jax.jit(f["jacobian_structured"]),
+            "jacobian_structured": jax.jit(lambda *a: f["jacobian_structured"](*a)[1]),
             "jax_fd": jax.jit(central),
             "jacrev": jax.jit(jax.jacrev(r)),
         }

@@ -15,7 +15,7 @@ OEM iteration of ``ped_jax.estimate`` (warm; total time over the iterations run)
 The ratios compare decoupled against coupled, each with the faster Jacobian.
 
     python benchmarks/decoupling_cost.py            # full run
-    python benchmarks/decoupling_cost.py --quick    # smoke run (CI): smaller sizes
+    python benchmarks/decoupling_cost.py --quick    # smoke run (CI): the paper case, 120 samples
 
 Prints a table and writes benchmarks/results/decoupling_cost.json
 (``--quick``: decoupling_cost_quick.json).
@@ -39,15 +39,14 @@ TARGETS = {"paper": {"jacobian": 0.5, "iteration": 0.6}, "sixdof": {"iteration":
 
 def _cases(quick: bool):
     n_paper = 120 if quick else BM.N_PAPER
-    n6, m6 = (300, 4) if quick else (1250, 4)
-    return {
-        "paper": dict(title=f"paper-like nonlinear longitudinal, 4 states, 6 free, {n_paper} samples",
-                      model=BM.longitudinal_model(), maneuvers=[BM.longitudinal_maneuver(n=n_paper)],
-                      start=BM.longitudinal_start()),
-        "sixdof": dict(title=f"linearised 6-DoF, 12 states, 33 free, {m6} x {n6} samples",
-                       model=BM.sixdof_model(), maneuvers=BM.sixdof_maneuvers(m6, n6),
-                       start=BM.sixdof_start()),
-    }
+    cases = {"paper": dict(title=f"paper-like nonlinear longitudinal, 4 states, 6 free, {n_paper} samples",
+                           model=BM.longitudinal_model(), maneuvers=[BM.longitudinal_maneuver(n=n_paper)],
+                           start=BM.longitudinal_start())}
+    if not quick:
+        cases["sixdof"] = dict(title="linearised 6-DoF, 12 states, 33 free, 4 x 1250 samples",
+                               model=BM.sixdof_model(), maneuvers=BM.sixdof_maneuvers(4, 1250),
+                               start=BM.sixdof_start(0.05))  # near enough for coupled to converge
+    return cases
 
 
 def _iteration_time(case, coupling, jacobian, repeats):
@@ -76,7 +75,7 @@ def run_case(case, repeats):
             it, r = _iteration_time(case, c, j, max(repeats // 2, 1))
             out[c][j] = {"jacobian_s": timer.median(f"{c}/{j}"), "iteration_s": it,
                          "compile_s": timer.compile_time(f"{c}/{j}"), "status": r.status.value,
-                         "iterations": r.iterations}
+                         "iterations": r.iterations, "estimates": r.estimates}
     best = {c: {k: min(out[c][j][k] for j in JACOBIANS) for k in ("jacobian_s", "iteration_s")} for c in COUPLINGS}
     ratios = {f"decoupled_over_coupled_{k[:-2]}": C.ratio(best["decoupled"][k], best["coupled"][k])
               for k in ("jacobian_s", "iteration_s")}

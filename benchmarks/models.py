@@ -289,5 +289,6 @@ def sixdof_maneuvers(n_maneuvers: int = 4, n: int = 1250, dt: float = 0.02, seed
     return out
 
 
-def sixdof_start() -> dict:
-    return {k: v * (1.2 if i % 2 else 0.8) for i, (k, v) in enumerate(SIXDOF_TRUTH.items())}
+def sixdof_start(offset: float = 0.2) -> dict:
+    """Start values off the truth by +-offset (relative), alternately."""
+    return {k: v * (1.0 + offset if i % 2 else 1.0 - offset) for i, (k, v) in enumerate(SIXDOF_TRUTH.items())}

@@ -113,8 +113,9 @@ def prepare_problem(model, maneuvers, **kwargs) -> Prepared:
 def functions(prep: Prepared) -> dict:
     """Pure functions ``f(z, KO, W, tr, fixed, data)`` of the engine, for benchmarks to jit and time.
 
-    ``residual`` (weighted), ``jacobian_dense`` and ``jacobian_structured`` (weighted, in z):
-    the coupling KO is an argument, as in the estimator, so nothing is folded into constants.
+    ``residual`` (weighted), ``jacobian_dense`` and ``jacobian_structured`` (the weighted
+    residual and its Jacobian in z, as each Jacobian path computes them): the coupling KO
+    is an argument, as in the estimator, so nothing is folded into constants.
     """
     dense, structured = prep._with("dense"), prep._with("structured")
 
@@ -124,7 +125,7 @@ def functions(prep: Prepared) -> dict:
     def jacobian(problem):
         def J(z, KO, W, tr, fixed, data):
             es, _, Js = errors_and_jacobian_z(problem, KO, z, tr, fixed, data)
-            return weighted_jacobian(Js, W)
+            return weighted(es, W), weighted_jacobian(Js, W)
 
         return J
 

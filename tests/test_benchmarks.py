@@ -62,3 +62,27 @@ def test_scaling_quick(tmp_path):
     traces = report["traces"]["structured"]
     assert traces["first_estimate"] > 0
     assert not traces["retraced_on_new_data"]
+
+
+def test_compile_once_quick(tmp_path, capsys):
+    import compile_once
+    report = compile_once.main(["--quick", "--out", str(tmp_path)])
+    assert "programs traced" in capsys.readouterr().out
+    assert (tmp_path / "compile_once_quick.json").exists()
+    assert report["fresh_process"]["status"] == "converged" == report["cached_process"]["status"]
+    traced = report["programs_traced"]
+    assert traced.pop("first Levenberg-Marquardt") == 1
+    assert traced == {k: 0 for k in traced}, traced
+
+
+def test_decoupling_cost_quick(tmp_path):
+    import decoupling_cost
+    report = decoupling_cost.main(["--quick", "--out", str(tmp_path)])
+    assert (tmp_path / "decoupling_cost_quick.json").exists()
+    for case in report["cases"].values():
+        assert all(np.isfinite(v) and v > 0 for v in case["ratios"].values())
+        for coupling in ("coupled", "decoupled"):
+            dense, structured = (case["timings"][coupling][j] for j in ("dense", "structured"))
+            assert dense["status"] == structured["status"] and dense["iterations"] == structured["iterations"]
+            for k, v in dense["estimates"].items():  # the two Jacobians take the same steps
+                assert structured["estimates"][k] == pytest.approx(v, rel=1e-8, abs=1e-12), (coupling, k)

@@ -10,7 +10,7 @@ import pytest
 
 import ped_jax as pj
 import helpers as H
-from ped_jax._seam import prepare_problem, trace_counts
+from ped_jax._seam import functions, prepare_problem, trace_counts
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
 import models as BM  # noqa: E402  (the paper-like nonlinear longitudinal model)
@@ -35,24 +35,24 @@ def _problem(model, maneuvers, start, per_maneuver):
 
 def _compare(prep, couplings, seed=0):
     """max |J - J_ref| / max |J_ref| per coupling, for the structured and the dense Jacobians
-    as the OEM forms them, against jacfwd of the weighted residual."""
+    as the OEM forms them, against jacfwd of the weighted residual.  KO is an argument:
+    one compiled program serves every coupling, as in the estimator."""
     ny = len(prep.problem.model.outputs)
     rng = np.random.default_rng(seed)
     W = jnp.asarray(np.stack([np.diag(rng.uniform(0.5, 2.0, ny)) for _ in prep.data]))
     z = prep.z0 * (1.0 + 0.05 * jnp.asarray(rng.standard_normal(prep.z0.shape)))
+    f = functions(prep)
+    args = (prep.setup.tr, prep.setup.fixed_values, prep.data)
 
     @jax.jit
-    def all_of(z, W):
-        out = []
-        for c in couplings:
-            ref = jax.jacfwd(lambda zz: prep.weighted_residual(c, zz, W))(z)
-            r0 = prep.weighted_residual(c, z, W)
-            got = [prep.jacobian(c, z, W, jacobian=j) for j in ("structured", "dense")]
-            out.append((ref, r0, got))
-        return out
+    def all_of(z, KO, W, tr, fixed, data):
+        ref = jax.jacfwd(lambda zz: f["residual"](zz, KO, W, tr, fixed, data))(z)
+        return ref, f["residual"](z, KO, W, tr, fixed, data), [
+            f[f"jacobian_{j}"](z, KO, W, tr, fixed, data) for j in ("structured", "dense")]
 
     errs = []
-    for c, (ref, r0, got) in zip(couplings, all_of(z, W)):
+    for c in couplings:
+        ref, r0, got = all_of(z, prep.KO(c), W, *args)
         ref = np.asarray(ref)
         scale = np.abs(ref).max()
         assert scale > 0 and np.all(np.isfinite(ref))
