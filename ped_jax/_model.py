@@ -209,6 +209,17 @@ class Model(eqx.Module):
         rows = jax.vmap(lambda xm: jnp.asarray(self.state_fn(xm, u, p)))(mixed)
         return jnp.diagonal(rows)
 
+    def derivative_decoupled(self, x, y, u, p):
+        """x' = f(KO∘x + KOI∘y, u, p) for KO = I (completely decoupled), row by row.
+
+        Each row i is f at the measured states with x_i put back, and only its row i
+        is kept: XLA drops the other rows' work, so for a model written row by row
+        this costs about one evaluation of f, not n_states as :meth:`derivative` does.
+        """
+        n = x.shape[0]
+        eye = np.eye(n, dtype=bool)
+        return jnp.stack([jnp.asarray(self.state_fn(jnp.where(eye[i], x, y), u, p))[i] for i in range(n)])
+
     def _check_shapes(self) -> None:
         nx, nu, ny = len(self.states), len(self.inputs), len(self.outputs)
         x = jax.ShapeDtypeStruct((nx,), jnp.float64)
@@ -410,3 +421,6 @@ class LinearModel(Model):
         F = self.F(p)
         xdot = (F * KO) @ x + (F * (1.0 - KO)) @ y
         return xdot + self.G(p) @ u if self.G is not None else xdot
+
+    def derivative_decoupled(self, x, y, u, p):
+        return self.derivative(x, y, u, p, jnp.eye(x.shape[0]))
