@@ -201,24 +201,14 @@ class Model(eqx.Module):
         ``KO`` is the (n_states, n_states) 0/1 array of the coupling (data, not
         structure: one compiled program serves every coupling); None is coupled.
         Row i of KO says which integrated states state i's equation sees; the
-        others are the measured ones (KOI = 1 - KO).
+        others are the measured ones (KOI = 1 - KO).  Each row is its own call of
+        f of which only row i is kept, so XLA drops the other rows' work: for a
+        model written row by row this costs about one evaluation of f.
         """
         if KO is None:
             return self.state_fn(x, u, p)
-        mixed = jnp.where(KO > 0, x[None, :], y[None, :])
-        rows = jax.vmap(lambda xm: jnp.asarray(self.state_fn(xm, u, p)))(mixed)
-        return jnp.diagonal(rows)
-
-    def derivative_decoupled(self, x, y, u, p):
-        """x' = f(KO∘x + KOI∘y, u, p) for KO = I (completely decoupled), row by row.
-
-        Each row i is f at the measured states with x_i put back, and only its row i
-        is kept: XLA drops the other rows' work, so for a model written row by row
-        this costs about one evaluation of f, not n_states as :meth:`derivative` does.
-        """
-        n = x.shape[0]
-        eye = np.eye(n, dtype=bool)
-        return jnp.stack([jnp.asarray(self.state_fn(jnp.where(eye[i], x, y), u, p))[i] for i in range(n)])
+        return jnp.stack([jnp.asarray(self.state_fn(jnp.where(KO[i] > 0, x, y), u, p))[i]
+                          for i in range(x.shape[0])])
 
     def _check_shapes(self) -> None:
         nx, nu, ny = len(self.states), len(self.inputs), len(self.outputs)
@@ -421,6 +411,3 @@ class LinearModel(Model):
         F = self.F(p)
         xdot = (F * KO) @ x + (F * (1.0 - KO)) @ y
         return xdot + self.G(p) @ u if self.G is not None else xdot
-
-    def derivative_decoupled(self, x, y, u, p):
-        return self.derivative(x, y, u, p, jnp.eye(x.shape[0]))

@@ -287,8 +287,7 @@ def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True
 
     ``KO`` is the coupling as a (n_states, n_states) array, or None (coupled).
     For a model whose KO-as-data derivative costs more than its plain one, a
-    coupled KO takes the plain equations and a decoupled one the row-by-row form
-    (``lax.switch`` on the data, outside the scan); other couplings use KO as data.
+    coupled KO takes the plain equations (``lax.cond`` on the data, outside the scan).
     ``theta`` (the free-parameter vector) supplies the maneuver's free initial
     states and biases, where it has any.
     """
@@ -296,8 +295,6 @@ def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True
 
     def run(ko):
         def f(x, y, u):
-            if isinstance(ko, str):  # "decoupled": the static row-by-row form
-                return model.derivative_decoupled(x, y, u, p) + state_bias
             return model.derivative(x, y, u, p, ko) + state_bias
 
         return integrate(f, x0, d.U, d.Y, d.h, d.limits, d.runaway, method, freeze, d.overflow)
@@ -306,8 +303,8 @@ def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True
         X, div = run(None)
     elif model.cheap_coupling:
         X, div = run(KO)
-    else:  # the plain and the row-by-row forms where they apply, chosen by the data
-        X, div = jax.lax.switch(coupling_kind(KO), [lambda: run(None), lambda: run("decoupled"), lambda: run(KO)])
+    else:  # coupled: the plain equations (their shared terms once), chosen by the data
+        X, div = jax.lax.cond(jnp.all(KO > 0), lambda: run(None), lambda: run(KO))
     Yhat = jax.vmap(lambda x, u: jnp.asarray(model.output_fn(x, u, p)))(X, d.U) + out_bias[None, :]
     finite = jnp.all(jnp.isfinite(Yhat), axis=1)
     bad_out = ~jnp.all(finite)
@@ -319,13 +316,6 @@ def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True
         cause=jnp.where(div.diverged, div.cause, jnp.where(bad_out, OUTPUTS, div.cause)),
     )
     return X, jnp.where(jnp.isfinite(Yhat), Yhat, 0.0), div
-
-
-def coupling_kind(KO):
-    """0: completely coupled, 1: completely decoupled, 2: any other coupling (KO as data)."""
-    coupled = jnp.all(KO > 0)
-    decoupled = jnp.all(KO == jnp.eye(KO.shape[0]))
-    return jnp.where(coupled, 0, jnp.where(decoupled, 1, 2))
 
 
 def residuals(problem: Problem, KO, theta, fixed_values, data):

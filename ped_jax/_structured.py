@@ -115,8 +115,7 @@ def make_sparsity(problem: Problem, data: Sequence[ManeuverData]) -> Sparsity:
 def _step_jacobians(problem, KO, theta, fixed, d, X, seeds, diagonal: bool):
     """∂x_{n+1}/∂x_n and ∂x_{n+1}/∂θ · seeds (N-1, nx, n_seeds), at every sample at once.
 
-    The first is (N-1, nx, nx), or only its diagonal (N-1, nx) when it is diagonal
-    (complete decoupling, whose derivative is then taken row by row).
+    The first is (N-1, nx, nx), or only its diagonal (N-1, nx) when it is diagonal.
     """
     model = problem.model
     nx = X.shape[1]
@@ -126,8 +125,6 @@ def _step_jacobians(problem, KO, theta, fixed, d, X, seeds, diagonal: bool):
         state_bias = d.pick(th)[2]
 
         def f(x_, y_, u_):
-            if diagonal:
-                return model.derivative_decoupled(x_, y_, u_, pp) + state_bias
             return model.derivative(x_, y_, u_, pp, KO) + state_bias
 
         return integrator_step(problem.method, f, x, d.h, u0, u1, y0, y1)
