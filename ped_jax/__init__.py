@@ -17,9 +17,11 @@ _configure_cache()
 __version__ = "0.1.0"
 
 from ._coupling import Coupling
+from ._equation_error import equation_error
 from ._estimate import estimate, estimate_batch
 from ._maneuver import Maneuver
 from ._model import LinearModel, Model, Parameter
+from ._residuals import ResidualDiagnostics
 from ._results import EstimationResult, History, StageRecord, Status
 from ._simulate import Simulation, simulate
 from . import examples
@@ -32,9 +34,11 @@ __all__ = [
     "Maneuver",
     "Model",
     "Parameter",
+    "ResidualDiagnostics",
     "Simulation",
     "StageRecord",
     "Status",
+    "equation_error",
     "estimate",
     "estimate_batch",
     "set_cache_dir",

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 from ._oem import covariance
 from ._per_maneuver import qualified
 from ._problem import describe_divergence, split_qualified
+from ._residuals import diagnose, sandwich
 from ._results import EstimationResult, History, StageRecord
 from ._status import DIVERGED, SKIPPED, Status
 
@@ -31,16 +32,19 @@ def to_result(setup, out, data) -> EstimationResult:
     records, fallback, divergence = _stages(setup, out, data, final)
     history = _history(setup, out)
 
-    Mfi, cov = out.information, out.cov
+    Mfi = out.information
     singular = _singular(free, Mfi) if final >= 0 else []
-    status, message = _final_status(records, final, singular)
-    std = np.sqrt(np.maximum(np.diag(cov), 0.0)) if final >= 0 else np.full(nf, np.nan)
-    if singular:  # CR bounds of the identifiable parameters only
-        keep = np.flatnonzero(~np.isin(np.array(free), singular))
-        cov = np.full((nf, nf), np.nan)
-        if keep.size:
-            cov[np.ix_(keep, keep)] = np.asarray(covariance(jnp.asarray(Mfi[np.ix_(keep, keep)])))
-        std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    on_bounds = _on_bounds(free, theta, np.asarray(setup.tr.lo), np.asarray(setup.tr.hi)) if final >= 0 else {}
+    status, message = _final_status(records, final, singular, on_bounds)
+    removed = {n: "singular information matrix: not identifiable" for n in singular}
+    removed.update({n: f"on its {side}: the CR bound does not apply" for n, side in on_bounds.items()
+                    if n not in removed})
+    if final >= 0:
+        cov, cov_c = _bounds(free, Mfi, out.cov, out.coloured, removed)
+    else:
+        cov = cov_c = np.full((nf, nf), np.nan)
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    std_c = np.sqrt(np.maximum(np.diag(cov_c), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)
         rel = 100.0 * std / np.abs(theta)
@@ -50,9 +54,11 @@ def to_result(setup, out, data) -> EstimationResult:
     yhat = [np.asarray(d.Z) - x for d, x in zip(data, e)]
     n_model = len(problem.free)
     maneuver_std = {m: {} for m in setup.maneuver_values}
-    for q, sd in zip(problem.maneuver_free, std[n_model:]):
+    maneuver_std_c = {m: {} for m in setup.maneuver_values}
+    for q, sd, sd_c in zip(problem.maneuver_free, std[n_model:], std_c[n_model:]):
         name, m = split_qualified(q)
         maneuver_std[m][name] = float(sd)
+        maneuver_std_c[m][name] = float(sd_c)
     R = np.asarray(out.R)
     return EstimationResult(
         model=model.name, free=problem.free, fixed=problem.fixed, params=params,
@@ -66,6 +72,9 @@ def to_result(setup, out, data) -> EstimationResult:
         history=history, stages=tuple(records),
         coupling=setup.schedule[final][0].label if final >= 0 else "none",
         status=status, message=message, fallback=fallback, divergence=divergence,
+        std_corrected=dict(zip(problem.free, std_c[:n_model].tolist())), maneuver_std_corrected=maneuver_std_c,
+        on_bounds=on_bounds, cr_removed=removed,
+        residual_diagnostics=diagnose(e, model.outputs, float(np.min([float(d.h) for d in data]))),
     )
 
 
@@ -130,9 +139,53 @@ def _singular(free, M) -> list[str]:
     return sorted(set(zero) | involved, key=free.index)
 
 
-def _final_status(records, final, singular):
+def _on_bounds(free, theta, lo, hi) -> dict[str, str]:
+    """Free parameter -> "lower bound -1.5" (or upper) for the estimates that ended on a bound.
+
+    The smooth transform never reaches a bound exactly; an estimate within 1e-6 of
+    the bound (relative to the bound or the bounded range) is on it: there dθ/dz
+    is nearly 0, the likelihood's optimum lies beyond, and no CR bound applies.
+    """
+    out = {}
+    for i, name in enumerate(free):
+        for side, b in (("lower", lo[i]), ("upper", hi[i])):
+            if not np.isfinite(b):
+                continue
+            span = hi[i] - lo[i] if np.isfinite(hi[i] - lo[i]) else 0.0
+            if abs(theta[i] - b) <= 1e-6 * max(abs(b), span, 1e-300):
+                out[name] = f"{side} bound {b:.6g}"
+    return out
+
+
+def _bounds(free, M, cov, B, removed):
+    """The classical CR covariance M⁻¹ and the coloured-residual one M⁻¹ B M⁻¹.
+
+    Parameters in ``removed`` get NaN rows and columns; the others' bounds are
+    those with the removed ones held at their values (M restricted to the rest).
+    """
+    nf = len(free)
+    if removed:
+        keep = np.flatnonzero(~np.isin(np.array(free), list(removed)))
+        cov = np.full((nf, nf), np.nan)
+        if keep.size:
+            cov[np.ix_(keep, keep)] = np.asarray(covariance(jnp.asarray(M[np.ix_(keep, keep)])))
+    else:
+        keep = np.arange(nf)
+    cov_c = np.full((nf, nf), np.nan)
+    if keep.size:
+        k = np.ix_(keep, keep)
+        cov_c[k] = np.asarray(sandwich(jnp.asarray(cov[k]), jnp.asarray(B[k])))
+    return np.asarray(cov), cov_c
+
+
+def _final_status(records, final, singular, on_bounds):
     if final < 0:
         return Status.DIVERGED, f"{records[0].message}; no estimation was possible"
     if singular:
-        return Status.SINGULAR, f"{Status.SINGULAR.message}: {', '.join(singular)}"
-    return Status(records[final].status), records[final].message
+        text = (f"{Status.SINGULAR.message}: {', '.join(singular)}; the CR bounds of the other "
+                f"parameters are conditional on these held at their values")
+        return Status.SINGULAR, text
+    message = records[final].message
+    if on_bounds:
+        message += "; on a bound: " + ", ".join(f"{n} ({b})" for n, b in on_bounds.items())
+    return Status(records[final].status), message

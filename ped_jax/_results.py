@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ._io import write_atomic
+from ._residuals import ResidualDiagnostics
 from ._status import Status
 
 
@@ -68,6 +69,13 @@ class EstimationResult:
     ``correlation_names`` (the model's, then the qualified per-maneuver ones).
     ``R`` is (n_outputs, n_outputs), or (n_maneuvers, n_outputs, n_outputs) when
     estimated per maneuver.
+
+    ``std`` are the classical bounds (white residuals); ``std_corrected`` the
+    bounds corrected for the residuals' measured colour (Morelli & Klein), which
+    are the ones to report when ``residual_diagnostics`` finds coloured residuals.
+    A parameter on a bound (``on_bounds``) or unidentifiable gets no bound; it is
+    named in ``cr_removed``, and the other parameters' bounds are those with it
+    held at its value.
     """
 
     model: str
@@ -95,6 +103,15 @@ class EstimationResult:
     message: str
     fallback: str | None = None
     divergence: dict | None = None
+    std_corrected: dict[str, float] = dataclasses.field(default_factory=dict)
+    """Cramér-Rao std corrected for coloured residuals (Morelli & Klein's sandwich), free model parameters."""
+    maneuver_std_corrected: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
+    on_bounds: dict[str, str] = dataclasses.field(default_factory=dict)
+    """Free parameters whose estimate ended on a bound -> which ("lower bound -1.5")."""
+    cr_removed: dict[str, str] = dataclasses.field(default_factory=dict)
+    """Free parameters left out of the CR bounds -> why; the others' bounds are conditional on them."""
+    residual_diagnostics: ResidualDiagnostics | None = None
+    """Residual autocorrelation and whiteness per output (None in results read from older JSON)."""
 
     @property
     def converged(self) -> bool:
@@ -158,12 +175,14 @@ class EstimationResult:
         lines.append("schedule: " + ";  ".join(
             f"{s.coupling} {s.iterations}/{s.max_iterations} ({s.status})" for s in self.stages
         ))
-        lines += ["", f"{'parameter':<{w}}  {'start':>13}  {'estimate':>13}  {'CR std':>11}  {'std %':>8}",
-                  "-" * (w + 54)]
+        lines += ["", f"{'parameter':<{w}}  {'start':>13}  {'estimate':>13}  {'CR std':>11}  {'std %':>8}  "
+                  f"{'corrected':>11}", "-" * (w + 67)]
         for n in self.free:
+            note = f"  ON {self.on_bounds[n].upper()}" if n in self.on_bounds else ""
             lines.append(
                 f"{n:<{w}}  {self.start[n]:>13.6g}  {self.params[n]:>13.6g}  "
-                f"{_cell(self.std[n], 11, '.4g')}  {_cell(self.rel_std_pct[n], 8, '.3g')}"
+                f"{_cell(self.std[n], 11, '.4g')}  {_cell(self.rel_std_pct[n], 8, '.3g')}  "
+                f"{_cell(self.std_corrected.get(n, math.nan), 11, '.4g')}{note}"
             )
         lines += _why_missing(self, missing)
         if self.fixed:
@@ -182,6 +201,7 @@ class EstimationResult:
                 f"{o} {_cell(math.sqrt(Rm[i, i]) if Rm[i, i] >= 0 else math.nan, 0, '.4g')}"
                 for i, o in enumerate(self.outputs))]
         lines.append(_correlation_line(self, missing))
+        lines += _residual_lines(self)
         return "\n".join(lines)
 
     def __str__(self) -> str:
@@ -216,15 +236,21 @@ class EstimationResult:
             "stages": [dataclasses.asdict(s) for s in self.stages],
             "coupling": self.coupling, "status": self.status.value, "message": self.message,
             "fallback": self.fallback, "divergence": self.divergence,
+            "std_corrected": finite(self.std_corrected),
+            "maneuver_std_corrected": {m: finite(v) for m, v in self.maneuver_std_corrected.items()},
+            "on_bounds": self.on_bounds, "cr_removed": self.cr_removed,
+            "residual_diagnostics": None if self.residual_diagnostics is None else self.residual_diagnostics.to_dict(),
         }
 
     def to_json(self, path: str | Path | None = None) -> str:
         """The result as JSON text; written to ``path`` if given (atomically: complete or not at all).
 
         Numbers that are not available are not written as NaN: ``std``,
-        ``rel_std_pct`` and ``maneuver_std`` hold the available CR bounds only, and
+        ``rel_std_pct``, ``maneuver_std``, ``std_corrected`` and
+        ``maneuver_std_corrected`` hold the available CR bounds only, and
         ``std_missing`` maps each free parameter without one (per-maneuver ones
-        qualified, ``x0_q[m1]``) to the reason.  ``correlation`` is null when no CR
+        qualified, ``x0_q[m1]``) to the reason (the same for both kinds of bound).
+        ``correlation`` is null when no CR
         bound is available (a diverged estimation), else null only in the rows and
         columns of the parameters in ``std_missing``; ``information`` is null when it
         is not available.  Any other non-finite number is written as null.
@@ -268,7 +294,7 @@ class EstimationResult:
         n_all = len(free) + len(maneuver_free)
         std, rel, m_std = fl(d["std"]), fl(d["rel_std_pct"]), {m: fl(v) for m, v in d["maneuver_std"].items()}
         maneuver_params = {m: fl(v) for m, v in d["maneuver_params"].items()}
-        if d["format"] != _FORMATS[0]:  # format 1 wrote null; 2 leaves missing bounds out
+        if d["format"] != _FORMATS[0]:  # format 1 wrote null; 2 and 3 leave missing bounds out
             std, rel = ({n: s.get(n, math.nan) for n in free} for s in (std, rel))
             qualified = set(maneuver_free)
             m_std = {m: {n: m_std.get(m, {}).get(n, math.nan) for n in vals if f"{n}[{m}]" in qualified}
@@ -295,11 +321,28 @@ class EstimationResult:
             stages=tuple(StageRecord(**{**s, "groups": tuple(tuple(g) for g in s["groups"])}) for s in d["stages"]),
             coupling=d["coupling"], status=Status(d["status"]), message=d["message"],
             fallback=d["fallback"], divergence=d["divergence"],
+            **_corrections(d, free, maneuver_params, maneuver_free),
         )
 
 
-FORMAT = "ped_jax.EstimationResult/2"
-_FORMATS = ("ped_jax.EstimationResult/1", FORMAT)
+FORMAT = "ped_jax.EstimationResult/3"
+_FORMATS = ("ped_jax.EstimationResult/1", "ped_jax.EstimationResult/2", FORMAT)
+
+
+def _corrections(d: dict, free, maneuver_params, maneuver_free) -> dict:
+    """The fields format 3 added (format 1 and 2 documents: none available)."""
+    fl = lambda m: {k: (math.nan if v is None else float(v)) for k, v in m.items()}  # noqa: E731
+    sc, msc = fl(d.get("std_corrected", {})), d.get("maneuver_std_corrected", {})
+    qualified = set(maneuver_free)
+    diag = d.get("residual_diagnostics")
+    return {
+        "std_corrected": {n: sc.get(n, math.nan) for n in free},
+        "maneuver_std_corrected": {
+            m: {n: float(msc.get(m, {}).get(n, math.nan)) for n in vals if f"{n}[{m}]" in qualified}
+            for m, vals in maneuver_params.items()},
+        "on_bounds": dict(d.get("on_bounds", {})), "cr_removed": dict(d.get("cr_removed", {})),
+        "residual_diagnostics": None if diag is None else ResidualDiagnostics.from_dict(diag),
+    }
 
 
 def _cell(v, width: int, fmt: str) -> str:
@@ -309,21 +352,27 @@ def _cell(v, width: int, fmt: str) -> str:
 
 def _missing_std(r: EstimationResult) -> dict[str, str]:
     """Free parameter (per-maneuver ones qualified) -> why it has no CR std."""
-    if r.status.value == "diverged":
+    diverged = r.status.value == "diverged"
+    if diverged:
         why = "diverged: no stage gave estimates, so there is no information matrix"
     elif r.status.value == "singular":
         why = "singular information matrix: not identifiable"
     else:
         why = "the information matrix is not finite"
     stds = {**r.std, **{f"{n}[{m}]": v for m, vals in r.maneuver_std.items() for n, v in vals.items()}}
-    return {n: why for n in r.correlation_names if not math.isfinite(stds.get(n, math.nan))}
+    return {n: why if diverged else r.cr_removed.get(n, why)
+            for n in r.correlation_names if not math.isfinite(stds.get(n, math.nan))}
 
 
 def _why_missing(r: EstimationResult, missing: dict[str, str]) -> list[str]:
     lines = []
-    if missing:
-        names = "every parameter" if len(missing) == len(r.correlation_names) else ", ".join(missing)
-        lines.append(f"CR std not available for {names} ({next(iter(missing.values()))})")
+    for why in dict.fromkeys(missing.values()):
+        group = [n for n, w in missing.items() if w == why]
+        names = "every parameter" if len(group) == len(r.correlation_names) else ", ".join(group)
+        lines.append(f"CR std not available for {names} ({why})")
+    if r.cr_removed and len(r.cr_removed) < len(r.correlation_names):
+        lines.append(f"the other CR std are conditional on {', '.join(r.cr_removed)} held at "
+                     "the values above")
     zero = [n for n in r.free if n not in missing and not math.isfinite(r.rel_std_pct[n])]
     if zero:
         lines.append(f"std % n/a for {', '.join(zero)}: the estimate is 0")
@@ -336,6 +385,19 @@ def _correlation_line(r: EstimationResult, missing: dict[str, str]) -> str:
     hc = r.high_correlations
     text = "correlations above 0.9: " + (", ".join(f"{a}/{b} {c:+.3f}" for a, b, c in hc) if hc else "none")
     return text + (f" (not available for {', '.join(missing)})" if missing else "")
+
+
+def _residual_lines(r: EstimationResult) -> list[str]:
+    d = r.residual_diagnostics
+    if d is None:
+        return []
+    lag1 = ", ".join(f"{o} {d.lag1[o]:+.2f}" for o in d.outputs)
+    span = f"lags 1-{d.max_lag} ({d.max_lag * d.dt:.3g} s)"
+    if d.coloured:
+        return [f"residuals: COLOURED ({', '.join(d.coloured)}; {span} outside ±1.96/√N: " + ", ".join(
+            f"{o} {100 * d.outside[o]:.0f} %" for o in d.coloured) + f"); lag-1 autocorrelation {lag1}",
+            "  the classical CR std assume white residuals and are too small: report the corrected ones"]
+    return [f"residuals: white ({span} within ±1.96/√N as for white noise); lag-1 autocorrelation {lag1}"]
 
 
 def _json_text(source) -> tuple[str, str]:

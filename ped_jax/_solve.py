@@ -13,7 +13,8 @@ import jax
 import jax.numpy as jnp
 
 from ._oem import Divergences, History, Settings, Stage, covariance
-from ._problem import Problem, Transform, noise_covariance
+from ._problem import Problem, Transform, noise_covariance, weighted, weighting
+from ._residuals import coloured_information
 from ._status import DIVERGED, SINGULAR, SKIPPED
 from ._types import Array, Float, Int
 
@@ -42,6 +43,8 @@ class Solution(eqx.Module):
     final: Int[Array, ""]
     information: Float[Array, "n n"]
     cov: Float[Array, "n n"]
+    coloured: Float[Array, "n n"]
+    """The middle matrix of the coloured-residual sandwich (:mod:`ped_jax._residuals`)."""
     R: Float[Array, "M ny ny"]
     residuals: list
     stages: StageRecords
@@ -98,8 +101,11 @@ def solve(problem: Problem, method: str, capacity: int, settings: Settings, sche
     # The information matrix from the Jacobian the last accepted iteration formed.
     information = jnp.where(ok, J.T @ J, jnp.nan)
     R = jnp.where(ok, R, noise_covariance(problem, es, floor))
-    return Solution(tr.theta(problem.kinds, z), final, information, covariance(information), R, es,
-                    records, history)
+    # The same Jacobian and the residuals there, weighted alike, for the coloured-residual bounds.
+    coloured = coloured_information(J, weighted(es, weighting(problem, R)), [d.Z.shape for d in data])
+    coloured = jnp.where(ok, coloured, jnp.nan)
+    return Solution(tr.theta(problem.kinds, z), final, information, covariance(information), coloured, R,
+                    es, records, history)
 
 
 solve_jit = eqx.filter_jit(solve)

@@ -31,6 +31,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from ._maneuver import Maneuver
+from ._residuals import WHITE_LEVEL, WHITENESS_LAG_S, autocorrelation
 from ._results import CORRELATION_FLAG, EstimationResult
 from ._simulate import Simulation
 
@@ -190,11 +191,16 @@ def residuals(
     title: str | None = None,
     path: str | os.PathLike | None = None,
     dpi: int = DPI,
+    autocorrelation: bool = True,
 ) -> Figure:
     """The output errors z - y of each channel, with ±2σ (σ from R) and their RMS.
 
     With ``maneuver`` the axis is its time and the labels carry its units;
-    without it, the sample number.
+    without it, the sample number.  With ``autocorrelation`` each channel has a
+    panel beside it: the residuals' autocorrelation up to the whiteness lag
+    (``result.residual_diagnostics``, 1 s by default) with the ±1.96/√N band a
+    white sequence stays in 95 % of the time.  The figure's first axes are the
+    residual panels, then the autocorrelation panels.
     """
     if not isinstance(result, EstimationResult):
         raise TypeError(f"result: expected an EstimationResult, got {type(result).__name__}")
@@ -206,9 +212,13 @@ def residuals(
     units = maneuver.units if maneuver is not None else {}
     t = maneuver.time if maneuver is not None else np.arange(E.shape[0])
     man = result.maneuvers[i]
-    fig, axes = _panels(len(outs), title or (
-        f"{result.model}: output residuals z - y, maneuver {man!r} ({result.coupling}, "
-        f"{result.status.value})"))
+    title = title or (f"{result.model}: output residuals z - y, maneuver {man!r} ({result.coupling}, "
+                      f"{result.status.value})")
+    if autocorrelation:
+        fig, axes, acf_axes = _residual_and_acf_panels(len(outs), title)
+        _acf(acf_axes, E, [result.outputs.index(ch) for ch in outs], result, maneuver)
+    else:
+        fig, axes = _panels(len(outs), title)
     for ax, ch in zip(axes, outs):
         k = result.outputs.index(ch)
         e = E[:, k]
@@ -226,6 +236,46 @@ def residuals(
     axes[-1].set_xlabel("time [s]" if maneuver is not None else "sample")
     axes[-1].set_xlim(t[0], t[-1])
     return _finish(fig, path, dpi)
+
+
+def _residual_and_acf_panels(n_rows: int, title: str):
+    """Residual panels (wide, shared time axis) with an autocorrelation panel beside each."""
+    fig = Figure(figsize=(12.0, 1.0 + 1.55 * n_rows), layout="constrained")
+    gs = fig.add_gridspec(n_rows, 2, width_ratios=(3.2, 1.0))
+    left = [fig.add_subplot(gs[0, 0])]
+    left += [fig.add_subplot(gs[k, 0], sharex=left[0]) for k in range(1, n_rows)]
+    right = [fig.add_subplot(gs[0, 1])]
+    right += [fig.add_subplot(gs[k, 1], sharex=right[0]) for k in range(1, n_rows)]
+    fig.suptitle(title, fontsize=11)
+    for ax in left + right:
+        ax.grid(True, lw=0.4, alpha=0.6)
+        ax.yaxis.set_major_locator(MaxNLocator(nbins=4))
+    for ax in left[:-1] + right[:-1]:
+        ax.tick_params(labelbottom=False)
+    return fig, np.array(left), np.array(right)
+
+
+def _acf(axes, E, columns, result, maneuver) -> None:
+    """Each column's residual autocorrelation against lag, with the white band."""
+    dt = maneuver.dt if maneuver is not None else None
+    d = result.residual_diagnostics
+    if d is not None:
+        max_lag = d.max_lag if dt is None else round(d.max_lag * d.dt / dt)
+    else:
+        max_lag = round(WHITENESS_LAG_S / dt) if dt else 20
+    max_lag = int(max(1, min(max_lag, E.shape[0] - 1)))
+    rho = autocorrelation([E], max_lag)
+    lags = np.arange(max_lag + 1) * (dt if dt else 1.0)
+    band = WHITE_LEVEL / math.sqrt(E.shape[0])
+    for ax, k in zip(axes, columns):
+        ax.vlines(lags, 0.0, rho[:, k], color=COLORS[0], lw=1.2)
+        ax.axhline(0.0, color="0.3", lw=0.6)
+        ax.axhspan(-band, band, color="0.6", alpha=0.3, lw=0)
+        ax.set_ylim(min(-0.3, float(rho[:, k].min()) - 0.05), 1.05)
+        ax.text(0.97, 0.94, f"lag 1: {rho[1, k]:+.2f}", transform=ax.transAxes, ha="right", va="top",
+                fontsize=7.5, bbox=dict(fc="white", ec="none", alpha=0.7))
+    axes[0].set_title("autocorrelation (band: ±1.96/√N, white)", fontsize=8.5)
+    axes[-1].set_xlabel("lag [s]" if dt else "lag [samples]")
 
 
 def _stage_marks(axes, h, label_ax) -> None:

@@ -89,3 +89,8 @@ def test_estimate_on_the_real_record():
     assert 0 < r.det_R < 1e-20 and np.all(np.isfinite(r.history.cost))
     assert r.history.cost[-1] < r.history.cost[0]
     assert {(a, b) for a, b, _ in r.high_correlations} <= {("CD0", "CDV"), ("CL0", "CLV"), ("Cm0", "CmV")}
+    # real data leave coloured residuals: flagged, and the corrected CR bounds are 2-6x the classical
+    d = r.residual_diagnostics
+    assert d.coloured == r.outputs and min(d.lag1[o] for o in ("V", "alpha", "theta", "q")) > 0.9
+    assert all(2 * sd[n] < r.std_corrected[n] < 8 * sd[n] for n in r.free)
+    assert "residuals: COLOURED" in r.summary()

@@ -17,11 +17,16 @@ def test_cr_bounds_match_monte_carlo_scatter():
                                 schedule=[("coupled", 15)])
     assert len(results) == N_REAL
     assert all(r.status is pj.Status.CONVERGED for r in results)
+    white = np.mean([all(r.residual_diagnostics.white.values()) for r in results])
+    assert white > 0.9, f"only {white:.0%} of white-noise residuals pass the whiteness test"
     for name in H.STABLE_TRUTH:
         est = np.array([r.params[name] for r in results])
         cr = np.mean([r.std[name] for r in results])
         sample_std = est.std(ddof=1)
         assert abs(sample_std / cr - 1.0) < 0.25, (name, sample_std, cr)
+        # white residuals: the bound corrected for their colour agrees too (coloured: test_uncertainty.py)
+        corrected = np.mean([r.std_corrected[name] for r in results])
+        assert abs(sample_std / corrected - 1.0) < 0.25, (name, sample_std, corrected)
         # unbiased within the Monte-Carlo error of the mean
         assert abs(est.mean() - H.STABLE_TRUTH[name]) < 4 * sample_std / np.sqrt(N_REAL)
 

@@ -68,7 +68,12 @@ def test_residuals(case, tmp_path):
     assert "Δalpha [rad]" in text and "±2σ (from R)" in text and "RMS" in text
     np.testing.assert_allclose(fig.axes[1].lines[0].get_ydata(), r.residuals[0][:, 1])
     bare = plot.residuals(r)  # without the maneuver: sample numbers
-    assert bare.axes[-1].get_xlabel() == "sample"
+    n_out = len(r.outputs)
+    assert bare.axes[n_out - 1].get_xlabel() == "sample" and bare.axes[-1].get_xlabel() == "lag [samples]"
+    assert len(fig.axes) == 2 * n_out and "autocorrelation (band: ±1.96/√N, white)" in text
+    assert len(plot.residuals(r, man, autocorrelation=False).axes) == n_out
+    heights = [seg[1, 1] for seg in fig.axes[n_out].collections[0].get_segments()]
+    assert heights[0] == 1.0 and abs(heights[1] - r.residual_diagnostics.lag1[r.outputs[0]]) < 1e-12
 
 
 def test_convergence_marks_stages(case, tmp_path):

@@ -92,6 +92,10 @@ def test_singular_parameter_is_not_available_the_others_are(tmp_path):
     text = r.summary()
     assert not re.search(r"\bnan\b", text, re.IGNORECASE), text
     assert "CR std not available for k (singular" in text
+    # the others' bounds (classical and corrected) are conditional on k, and the result says so
+    assert list(r.cr_removed) == ["k"] and "conditional on these held at their values" in r.message
+    assert "the other CR std are conditional on k held at the values above" in text
+    assert np.isnan(r.std_corrected["k"]) and all(np.isfinite(r.std_corrected[n]) for n in r.free if n != "k")
     d = _no_nan_constants(r.to_json())
     assert list(d["std_missing"]) == ["k"] and "k" not in d["std"] and "Ma" in d["std"]
     k = r.free.index("k")

@@ -1,0 +1,157 @@
+"""Residual diagnostics and Cramér-Rao bounds corrected for coloured residuals.
+
+The classical Cramér-Rao bound M⁻¹ assumes white output errors.  Real flight
+data leave coloured residuals (unmodelled dynamics, turbulence, sensor
+dynamics), and then M⁻¹ is too optimistic.  Morelli & Klein (J. Guidance 20(1),
+1997; Klein & Morelli, *Aircraft System Identification*, AIAA 2006, ch. 6;
+SIDPAC ``m_colores``) replace it by a sandwich built from the residuals' own
+autocorrelation; :func:`coloured_information` forms its middle matrix.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+WHITENESS_LAG_S = 1.0  # the residual autocorrelation is reported up to this lag
+WHITE_LEVEL = 1.96  # the ±1.96/√N band of a white sequence's autocorrelation (95 %)
+
+
+def coloured_information(J, r, shapes):
+    """The middle matrix B of the coloured-residual covariance, summed over maneuvers.
+
+    ``J`` (n_res, n) is the weighted Jacobian dr/dθ and ``r`` (n_res,) the weighted
+    residuals, both as :func:`ped_jax._problem.weighted` lays them out: maneuver
+    after maneuver, each (N_m, ny) raveled; ``shapes`` the (N_m, ny) of each.
+
+    Derivation.  Near the estimate θ̂ the ML normal equations give
+    θ̂ - θ = M⁻¹ Σ_i Sᵢᵀ R⁻¹ vᵢ, with Sᵢ = ∂yᵢ/∂θ the output sensitivities, vᵢ the
+    output noise and M = Σ_i Sᵢᵀ R⁻¹ Sᵢ the information matrix.  Its covariance is
+    then, with no assumption on the noise's colour,
+
+        Cov θ̂ = M⁻¹ [Σ_i Σ_j Sᵢᵀ R⁻¹ E(vᵢ vⱼᵀ) R⁻¹ Sⱼ] M⁻¹,
+
+    and for white noise (E vᵢvⱼᵀ = R δᵢⱼ) the bracket is M: the classical bound.
+    Morelli & Klein estimate E(vᵢ vⱼᵀ) by the residuals' autocorrelation
+    R̂(k) = (1/N) Σ_t e_{t+k} e_tᵀ, k = i - j, over all lags.  With W the weighting
+    (WᵀW = R⁻¹), Jᵢ = W Sᵢ and rᵢ = W eᵢ the bracket is Σ_i Σ_j Jᵢᵀ R̂_r(i-j) Jⱼ, R̂_r
+    the autocorrelation of r.  That double sum is a quadratic form in a Toeplitz
+    matrix; zero-padded to L ≥ 2N samples it is circulant and diagonal in
+    Fourier space: with ĝ(ω) = Ĵ(ω)ᴴ r̂(ω) (an n-vector per frequency),
+    B = (1/(N L)) Σ_ω Re ĝ(ω) ĝ(ω)ᴴ: O(n N log N) instead of O(n² N²).
+    """
+    out, start = 0.0, 0
+    n = J.shape[1]
+    for N, ny in shapes:
+        size = N * ny
+        Jm = J[start:start + size].reshape(N, ny, n)
+        rm = r[start:start + size].reshape(N, ny)
+        start += size
+        L = 1 << int(math.ceil(math.log2(2 * N)))
+        Jh = jnp.fft.rfft(Jm, n=L, axis=0)  # (F, ny, n)
+        rh = jnp.fft.rfft(rm, n=L, axis=0)  # (F, ny)
+        g = jnp.einsum("fyk,fy->fk", jnp.conj(Jh), rh)
+        # rfft keeps the non-negative frequencies: the others are conjugates (weight 2).
+        w = jnp.full(Jh.shape[0], 2.0).at[0].set(1.0).at[-1].set(1.0)
+        out = out + jnp.real(jnp.einsum("f,fk,fl->kl", w, g, jnp.conj(g))) / (N * L)
+    return out
+
+
+def sandwich(cov, B):
+    """M⁻¹ B M⁻¹, symmetrised (``cov`` = M⁻¹)."""
+    C = cov @ B @ cov
+    return 0.5 * (C + C.T)
+
+
+@dataclasses.dataclass(frozen=True)
+class ResidualDiagnostics:
+    """How white the output residuals are, per output (maneuvers pooled).
+
+    ``autocorrelation[k, i]`` is output i's residual autocorrelation at lag k
+    samples (k = 0 … ``max_lag``, 1 at lag 0); ``lag1`` its lag-1 value;
+    ``outside`` the fraction of lags 1 … ``max_lag`` outside ±``limit``
+    (= 1.96/√N, the 95 % band of a white sequence); ``white`` whether that many
+    lags outside is plausible for white residuals (no more than a white
+    sequence gives in 99 of 100 cases, by the binomial law with p = 0.05).
+    """
+
+    outputs: tuple[str, ...]
+    dt: float
+    max_lag: int
+    n_samples: int
+    limit: float
+    autocorrelation: np.ndarray
+    lag1: dict[str, float]
+    outside: dict[str, float]
+    white: dict[str, bool]
+
+    @property
+    def coloured(self) -> tuple[str, ...]:
+        """The outputs whose residuals fail the whiteness test."""
+        return tuple(o for o in self.outputs if not self.white[o])
+
+    def to_dict(self) -> dict:
+        return {"outputs": list(self.outputs), "dt": self.dt, "max_lag": self.max_lag,
+                "n_samples": self.n_samples, "limit": self.limit,
+                "autocorrelation": self.autocorrelation.tolist(), "lag1": self.lag1,
+                "outside": self.outside, "white": self.white}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ResidualDiagnostics:
+        return cls(tuple(d["outputs"]), float(d["dt"]), int(d["max_lag"]), int(d["n_samples"]),
+                   float(d["limit"]), np.array(d["autocorrelation"], dtype=np.float64),
+                   {k: float(v) for k, v in d["lag1"].items()},
+                   {k: float(v) for k, v in d["outside"].items()},
+                   {k: bool(v) for k, v in d["white"].items()})
+
+
+def autocorrelation(residuals, max_lag: int) -> np.ndarray:
+    """The pooled, normalised residual autocorrelation, (max_lag + 1, ny).
+
+    Each maneuver contributes Σ_t e_{t+k} e_t over its own samples (lags never
+    cross maneuvers); the sums are divided by the pooled lag-0 value.  A channel
+    with zero residuals gets 0 beyond lag 0.
+    """
+    ny = residuals[0].shape[1]
+    acc = np.zeros((max_lag + 1, ny))
+    for e in residuals:
+        e = np.asarray(e, dtype=np.float64)
+        N = e.shape[0]
+        L = 1 << int(math.ceil(math.log2(2 * N)))
+        spec = np.fft.rfft(e, n=L, axis=0)
+        acov = np.fft.irfft(spec * np.conj(spec), n=L, axis=0)[:max_lag + 1]
+        acc[:min(max_lag + 1, N)] += acov[:min(max_lag + 1, N)]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rho = np.where(acc[0] > 0, acc / np.where(acc[0] > 0, acc[0], 1.0), 0.0)
+    rho[0] = 1.0
+    return rho
+
+
+def _binomial_quantile(n: int, p: float, q: float) -> int:
+    """The smallest c with P(X ≤ c) ≥ q, X ~ Binomial(n, p)."""
+    total = 0.0
+    for c in range(n + 1):
+        total += math.comb(n, c) * p**c * (1 - p) ** (n - c)
+        if total >= q:
+            return c
+    return n
+
+
+def diagnose(residuals, outputs, dt: float, lag_s: float = WHITENESS_LAG_S) -> ResidualDiagnostics:
+    """The whiteness diagnostics of residuals (a list of (N_m, ny)) sampled every ``dt`` s."""
+    N = int(sum(np.asarray(e).shape[0] for e in residuals))
+    shortest = min(np.asarray(e).shape[0] for e in residuals)
+    max_lag = int(max(1, min(round(lag_s / dt), shortest - 1)))
+    rho = autocorrelation(residuals, max_lag)
+    limit = WHITE_LEVEL / math.sqrt(N)
+    allowed = _binomial_quantile(max_lag, 0.05, 0.99)
+    count = np.sum(np.abs(rho[1:]) > limit, axis=0)
+    return ResidualDiagnostics(
+        outputs=tuple(outputs), dt=float(dt), max_lag=max_lag, n_samples=N, limit=limit,
+        autocorrelation=rho, lag1={o: float(rho[1, i]) for i, o in enumerate(outputs)},
+        outside={o: float(count[i] / max_lag) for i, o in enumerate(outputs)},
+        white={o: bool(count[i] <= allowed) for i, o in enumerate(outputs)},
+    )
