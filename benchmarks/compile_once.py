@@ -89,6 +89,7 @@ def get(quick: bool):
 
 
 def _in_process(quick: bool) -> dict:
+    pj.set_cache_dir(None)  # compile here: the persistent cache is measured by the processes above
     _, build, load, kw = _problem(quick)
     man = load()
     traces = lambda: trace_counts()["solve"]  # noqa: E731
