@@ -39,9 +39,9 @@ def main(argv=None) -> int:
         # optimisation level compiles them about 20 % faster (unless XLA_FLAGS says otherwise).
         if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
             os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
-        from .aircraft._demo import run
+        from .experiments.paper1990 import run
 
-        run(out_dir=args.out, quiet=args.quiet)
+        run(out_dir=args.out)
         return 0
     from ._cli import run_config
 

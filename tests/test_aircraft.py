@@ -7,8 +7,10 @@ import jax
 import numpy as np
 import pytest
 
-import ped_jax  # noqa: F401  (enables float64)
+import ped_jax as pj
 import ped_jax.aircraft as ac
+from ped_jax.aircraft import _aero
+from ped_jax.experiments.paper1990 import paper
 
 D2R = math.pi / 180.0
 _rhs = eqx.filter_jit(ac.closed_loop_rhs)
@@ -133,19 +135,95 @@ def test_reference_derivatives_signs(trim_point):
         assert ref[f"Cm_eta{i}"] < 0 < ref[f"CN_eta{i}"]  # flaperons aft of the CG
 
 
+def test_the_data_set_is_locally_described_by_its_trim_derivatives(record):
+    """The paper's kind of data set: the least-squares linear fit of the true coefficients along
+    the maneuver lies within FIT_TOLERANCE_PCT of the trim derivatives, for each estimated one."""
+    ref = ac.reference_derivatives(record)
+    fit = ac.linear_fit(record, ac.ESTIMATED)
+    assert tuple(fit) == ac.ESTIMATED
+    for n in ac.ESTIMATED:
+        assert abs(fit[n] / ref[n] - 1.0) * 100.0 <= paper.FIT_TOLERANCE_PCT, (n, fit[n], ref[n])
+    # the fit is a real fit: a data set with the trim derivatives scaled fits back to those
+    scaled = {**ref, "CN_q": 2.0 * ref["CN_q"]}
+    assert ac.linear_fit(record, ["CN_q"], scaled)["CN_q"] != pytest.approx(scaled["CN_q"], rel=0.2)
+    with pytest.raises(ValueError, match="not reference derivatives of CN or Cm"):
+        ac.linear_fit(record, ["CN_foo"])
+
+
+@jax.jit
+def _coefficients(alpha, mach, surfaces):
+    """The data set's coefficients in symmetric flight without rates (angles in rad)."""
+    return ac.aero_coefficients(ac.default_aero_data(), alpha, 0.0, mach, 0.0, 0.0, 0.0, 0.0, 0.0, surfaces)
+
+
+def test_the_data_set_is_nonlinear_where_real_data_are():
+    """Lift-curve break at high alpha, canard stall and flaperon saturation at large deflections;
+    straight inside the flown envelope (alpha 3-7 deg, deflections within 12 deg)."""
+    def coeffs(alpha, surfaces):
+        return np.asarray(_coefficients(alpha * D2R, 0.55, np.asarray(surfaces) * D2R))
+
+    def slope(alpha, k=2, surface=None, defl=0.0):
+        s = np.zeros(7)
+        if surface is None:
+            return (coeffs(alpha + 0.01, s)[k] - coeffs(alpha - 0.01, s)[k]) / (0.02 * D2R)
+        hi, lo = s.copy(), s.copy()
+        hi[surface], lo[surface] = defl + 0.01, defl - 0.01
+        return (coeffs(alpha, hi)[k] - coeffs(alpha, lo)[k]) / (0.02 * D2R)
+
+    cn_a = slope(4.0)
+    assert slope(3.0) == pytest.approx(cn_a, rel=2e-3) and slope(7.0) == pytest.approx(cn_a, rel=2e-3)
+    assert slope(30.0) < 0.5 * cn_a  # past the lift-curve break
+    for surface, large in ((0, 25.0), (1, 24.0)):  # canard, outboard flaperon
+        small = slope(4.0, surface=surface, defl=0.0)
+        assert slope(4.0, surface=surface, defl=8.0) == pytest.approx(small, rel=2e-3)
+        assert slope(4.0, surface=surface, defl=large) / small < 0.6  # stalled, saturated
+
+
+def test_splines_have_the_full_slope_at_breakpoints():
+    """The interpolation's slope at a breakpoint itself is the spline's, not half of it."""
+    grad = jax.jit(jax.grad(lambda a: _coefficients(a, 0.55, jax.numpy.zeros(7))[2]))
+    on, off = float(grad(5.0 * D2R)), float(grad(5.0 * D2R + 1e-7))
+    assert on == pytest.approx(off, rel=1e-5)
+
+
+def test_tables_are_splines_through_the_tabulated_values():
+    data = ac.default_aero_data()
+    design = _aero.AeroDesign()
+    a = np.asarray(data.alpha_bp)
+    tab = _aero._basic_tables(a[:, None], np.asarray(data.mach_bp)[None, :], design)
+    np.testing.assert_allclose(np.asarray(data.basic[0]), tab, rtol=0, atol=0)
+    k = int(np.searchsorted(a, 6 * D2R))
+    value = _coefficients(a[k], 0.5, jax.numpy.zeros(7))
+    surf0 = np.asarray(data.controls[0, :, :, k, 15]).sum(axis=0)  # zero deflection: breakpoint 15
+    np.testing.assert_allclose(float(value[2]), tab[1, k, 3] + surf0[2], rtol=0, atol=1e-14)
+
+
+def test_channels_and_noise_are_one_table():
+    assert len(ac.CHANNELS) == 34 and tuple(ac.CHANNEL_UNITS) == ac.CHANNELS
+    lv = ac.NoiseLevels(alpha=1e-3)
+    assert lv.alpha == 1e-3 and lv.q == ac.NoiseLevels().q and len(lv.sigma) == 34
+    with pytest.raises(ValueError, match="not channels"):
+        ac.NoiseLevels(alfa=1e-3)
+    ch = ac.Channels.from_dict({n: np.full(3, float(i)) for i, n in enumerate(ac.CHANNELS)})
+    assert float(ch.nz[0]) == ac.CHANNELS.index("nz") and ch.stack(("q", "V")).shape == (3, 2)
+    with pytest.raises(AttributeError):
+        ch.alfa
+
+
 def test_linearisation_leaves_model_error(record):
     lin = ac.linearised_coefficients(record)
     for c in ("CN", "Cm"):
         true = np.asarray(record.coefficients[c])
         err = np.asarray(lin[c]) - true
         assert np.abs(err[0]) < 1e-9  # exact at trim
-        assert np.sqrt(np.mean(err**2)) > 1e-3 * np.std(true)  # but not along the manoeuvre
+        # not along the manoeuvre, but small: the flown envelope is where the data set is straight
+        assert 1e-6 * np.std(true) < np.sqrt(np.mean(err**2)) < 1e-2 * np.std(true)
 
 
 def test_3211_shape_and_timing(record):
     m = record.maneuver
     dt = m.dt
-    assert m.t_start + 7 * m.unit <= (record.n_samples - 1) * dt
+    assert m.t_end == pytest.approx(m.t_start + 7 * m.unit) and m.t_end <= (record.n_samples - 1) * dt
     stick = np.asarray(record.clean.stick)
     k0, ku = round(m.t_start / dt), round(m.unit / dt)
     assert np.all(stick[:k0] == 0.0)
@@ -157,8 +235,10 @@ def test_3211_shape_and_timing(record):
         k += n_units * ku
     assert levels == [1, -1, 1, -1]
     assert np.all(stick[k:] == 0.0)
-    # the public stick function agrees with the record
-    np.testing.assert_array_equal(np.asarray(ac.stick_3211(record.t, m)), stick)
+    # the package's one 3211 generator made it: held over each sample interval
+    np.testing.assert_array_equal(m.stick(np.asarray(record.t) + 0.5 * dt), stick)
+    np.testing.assert_array_equal(stick, pj.examples.multistep_3211(
+        np.arange(record.n_samples) * dt + 0.5 * dt, m.t_start, m.unit, m.amplitude))
 
 
 def test_record_layout(record):
@@ -207,4 +287,4 @@ def test_implicit_rate_terms_consistent(record):
     assert abs(float(aux["alphadot"])) > 1e-3 and abs(qdot) > 1e-3
     assert af.Iy * qdot == pytest.approx(qs * af.cbar * float(aux["Cm"]), rel=1e-10)
     assert wdot - q * u - af.g * math.cos(theta) == pytest.approx(-qs * float(aux["CN"]) / af.mass, rel=1e-10)
-    assert float(record.clean.qdot[k]) == qdot
+    assert float(record.clean.qdot[k]) == pytest.approx(qdot, rel=1e-13)  # two compiled programs

@@ -14,6 +14,7 @@ Entry points::
     c0 = trim_coefficients(rec)                  # {"CT0", "CN0", "Cm0"}
     time_to_double(rec.trim)                     # open loop, ~0.20 s
     lin = linear_model(rec); nl = nonlinear_model(rec)   # the estimation models (Table 1)
+    linear_fit(rec, ESTIMATED)                   # the data set's linear fit along the record
 
 All quantities are SI with angles in rad; float64 (enabled by importing ``ped_jax``).
 """
@@ -25,20 +26,23 @@ from ._aero import (
 from ._airframe import Airframe, FlightPoint
 from ._atmosphere import isa
 from ._eom import RIGID_STATES, rigid_body_rhs
-from ._fcs import FCS, N_STATES, STATE_NAMES, Actuators, Aircraft, closed_loop_rhs
+from ._fcs import (
+    FCS, N_STATES, STATE_NAMES, Actuators, Aircraft, closed_loop_rhs, controller_rates,
+    surface_commands,
+)
 from ._maneuver import (
     CHANNEL_UNITS, CHANNELS, Channels, FlightConstants, FlightRecord, Maneuver3211, NoiseLevels,
-    simulate_3211, stick_3211,
+    simulate_3211,
 )
 from ._reference import (
-    REFERENCE_INPUTS, REFERENCE_NAMES, linearisation_point, linearised_coefficients,
+    REFERENCE_INPUTS, REFERENCE_NAMES, linear_fit, linearisation_point, linearised_coefficients,
     longitudinal_aero, reference_derivatives, reference_jacobian, reference_point,
     trim_coefficients,
 )
 from ._estimation_models import (
-    ESTIMATED, PAPER_FINAL_OFFSETS_PCT, START_OFFSETS_PCT, SURFACE_INPUTS, TABLE1_NAMES,
-    TrimConstants, linear_matrices, linear_model, maneuver_from_record, model_maneuver,
-    nonlinear_model, start_values, table1_reference, trim_constants,
+    CONSTANT_INPUT, ESTIMATED, SURFACE_INPUTS, TABLE1_NAMES, TrimConstants, linear_matrices,
+    linear_model, maneuver_from_record, model_maneuver, nonlinear_model, table1_reference,
+    trim_constants,
 )
 from ._trim import (
     LONG_STATES, TrimPoint, closed_loop_eigenvalues, closed_loop_jacobian, default_aircraft,
@@ -49,13 +53,14 @@ __all__ = [
     "COEFFS", "DERIV_TABLES", "SURFACES", "AeroData", "AeroDesign", "aero_coefficients",
     "build_aero_data", "default_aero_data", "rate_terms", "Airframe", "FlightPoint", "isa",
     "RIGID_STATES", "rigid_body_rhs", "FCS", "N_STATES", "STATE_NAMES", "Actuators", "Aircraft",
-    "closed_loop_rhs", "CHANNEL_UNITS", "CHANNELS", "Channels", "FlightConstants", "FlightRecord",
-    "Maneuver3211", "NoiseLevels", "simulate_3211", "stick_3211", "REFERENCE_INPUTS",
-    "REFERENCE_NAMES", "linearisation_point", "linearised_coefficients", "longitudinal_aero",
+    "closed_loop_rhs", "controller_rates", "surface_commands", "CHANNEL_UNITS", "CHANNELS",
+    "Channels", "FlightConstants", "FlightRecord", "Maneuver3211", "NoiseLevels", "simulate_3211",
+    "REFERENCE_INPUTS", "REFERENCE_NAMES", "linear_fit", "linearisation_point",
+    "linearised_coefficients", "longitudinal_aero",
     "reference_derivatives", "reference_jacobian", "reference_point", "trim_coefficients",
     "LONG_STATES", "TrimPoint", "closed_loop_eigenvalues", "closed_loop_jacobian",
     "default_aircraft", "open_loop_eigenvalues", "open_loop_jacobian", "time_to_double", "trim",
-    "ESTIMATED", "PAPER_FINAL_OFFSETS_PCT", "START_OFFSETS_PCT", "SURFACE_INPUTS", "TABLE1_NAMES",
-    "TrimConstants", "linear_matrices", "linear_model", "maneuver_from_record", "model_maneuver",
-    "nonlinear_model", "start_values", "table1_reference", "trim_constants",
+    "CONSTANT_INPUT", "ESTIMATED", "SURFACE_INPUTS", "TABLE1_NAMES", "TrimConstants",
+    "linear_matrices", "linear_model", "maneuver_from_record", "model_maneuver", "nonlinear_model",
+    "table1_reference", "trim_constants",
 ]

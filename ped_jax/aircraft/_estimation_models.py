@@ -18,8 +18,9 @@ the force and moment equations implicit; they are affine in (alphadot, qdot), so
 system is solved exactly, as in the truth simulator.
 
 Channels (both models): inputs are the recorded, absolute surface deflections ``eta_can,
-eta1..eta4, eps`` [rad]; states and outputs are the recorded absolute ``alpha`` [rad], ``q``
-[rad/s], ``theta`` [rad], ``V`` [m/s] (and ``h`` [m] in the nonlinear model), outputs also
+eta1..eta4, eps`` [rad] (and, for the linear model, the constant input ``one``); states and
+outputs are the recorded absolute ``alpha`` [rad], ``q`` [rad/s], ``theta`` [rad], ``V`` [m/s]
+(and ``h`` [m] in the nonlinear model with ``altitude``), outputs also
 ``nz`` [g] (body-axis load factor, ``qbar S CN / (m g)``) and optionally ``qdot`` [rad/s^2].
 The models subtract the trim values themselves, so a :class:`ped_jax.Maneuver` built from the
 record as recorded (:func:`maneuver_from_record`) fits both.
@@ -27,7 +28,8 @@ record as recorded (:func:`maneuver_from_record`) fits both.
 * :func:`linear_model`: the small-perturbation equations about the trim point (straight and
   level, ``theta0 = alpha0``, ``q0 = 0``), with constant ``qbar0``, ``V0`` and ``a0``, but with
   the speed derivative of the dynamic pressure (``d qbar / dV = 2 qbar0 / V0``), as in the usual
-  X_u, Z_u, M_u terms. Affine in the states and inputs: ``x' = F (x - x0) + G (u - u0)``.
+  X_u, Z_u, M_u terms. Affine in the states and inputs: ``x' = F (x - x0) + G (u - u0)``, a
+  :class:`ped_jax.LinearModel` whose constant input carries the trim offsets.
 * :func:`nonlinear_model`: the full nonlinear longitudinal point-mass-plus-pitch kinematics in
   wind/body axes: ``qbar = rho(h) V^2/2``, ``M = V/a(h)``, ``q_hat = q cbar/(2V)``, the trigonometry
   of alpha and theta, gravity, and the thrust (constant, along body x, as in the simulator):
@@ -56,29 +58,19 @@ import numpy as np
 
 from .._integrate import TABLEAUS, integrator_step, rk_step
 from .._maneuver import Maneuver
-from .._model import Model, Parameter
+from .._model import LinearModel, Model, Parameter
 from ._atmosphere import isa
-from ._fcs import actuator_rates, shaped_stick
+from ._fcs import controller_rates, surface_commands
 from ._reference import linearisation_point, reference_derivatives, trim_coefficients
 from ._trim import default_aircraft
 
 SURFACE_INPUTS = ("eta_can", "eta1", "eta2", "eta3", "eta4", "eps")
-"""Inputs of both estimation models (absolute deflections, rad)."""
+"""Surface inputs of both estimation models (absolute deflections, rad)."""
+CONSTANT_INPUT = "one"
+"""The constant input (1.0) of the linear model: its column carries the trim offsets."""
 
 ESTIMATED = ("CN_alpha", "CN_q", "CN_eta_can", "Cm_alpha", "Cm_q", "Cm_eta_can")
 """The derivatives the paper estimates (Table 1, note a)."""
-
-START_OFFSETS_PCT = {
-    "CN_alpha": 62.0, "CN_q": 73.0, "CN_eta_can": 47.0,
-    "Cm_alpha": 72.0, "Cm_q": 57.0, "Cm_eta_can": 125.0,
-}
-"""Table 1: relative offsets [%] of the start values from the reference values."""
-
-PAPER_FINAL_OFFSETS_PCT = {
-    "CN_alpha": 0.7, "CN_q": 0.01, "CN_eta_can": 27.0,
-    "Cm_alpha": 3.3, "Cm_q": 2.2, "Cm_eta_can": 8.7,
-}
-"""Table 1: relative offsets [%] of the final values from the reference values."""
 
 _CT = ("alpha", "M", "eta_can", "eta1", "eta2", "eta3", "eta4", "eps")
 _CN = ("alpha", "q", "nz", "qdot", "M", "alphadot", "eta_can", "eta1", "eta2", "eta3", "eta4", "eps")
@@ -142,11 +134,6 @@ def table1_reference(record) -> dict[str, float]:
     """Reference values of every Table 1 derivative (``CN_nz = Cm_nz = 0``: rigid data set)."""
     ref = reference_derivatives(record)
     return {n: ref.get(n, 0.0) for n in TABLE1_NAMES}
-
-
-def start_values(reference: Mapping[str, float], offsets_pct: Mapping[str, float] = START_OFFSETS_PCT):
-    """Start values ``reference * (1 + offset/100)`` of the estimated derivatives."""
-    return {n: float(reference[n]) * (1.0 + float(o) / 100.0) for n, o in offsets_pct.items()}
 
 
 def _parameters(reference: Mapping[str, float], estimated: Sequence[str]) -> dict[str, Parameter]:
@@ -227,41 +214,54 @@ def linear_model(
     reference: Mapping[str, float] | None = None,
     outputs: Sequence[str] = OUTPUTS,
     name: str = "linear kinematics",
-) -> Model:
+) -> LinearModel:
     """The LINEAR kinematic model (small perturbations about the record's trim point).
 
     Parameters: every Table 1 derivative (:data:`TABLE1_NAMES`) at its ``reference`` value
     (default: :func:`table1_reference`), ``estimated`` free, the others fixed. States
-    ``alpha, q, theta, V`` (absolute); inputs :data:`SURFACE_INPUTS` (absolute).
+    ``alpha, q, theta, V`` (absolute); inputs :data:`SURFACE_INPUTS` (absolute) and the constant
+    input ``one`` (:data:`CONSTANT_INPUT`) that carries the trim offsets.
 
     The equations are ``x' = F(p) (x - x0) + G(p) (u - u0)``, ``y = y0 + H(p) (x - x0) +
-    D(p) (u - u0)``; :func:`linear_matrices` returns F, G, H, D. The matrices depend on the
-    parameters only, so the integration itself is a few small matrix products per step.
+    D(p) (u - u0)``, written as the :class:`ped_jax.LinearModel` ``x' = F x + [G, c] [u; 1]``
+    (the paper's Eqs. 1-3: decoupled, F o KO acts on the integrated states and F o KOI on the
+    measured ones); :func:`linear_matrices` returns F, G, H, D about the trim point.
     """
     c = trim_constants(record)
     ref = table1_reference(record) if reference is None else dict(reference)
     outputs = _check_outputs(outputs)
     u0 = jnp.asarray(c.surfaces0)
     x0 = jnp.asarray([c.alpha0, 0.0, c.theta0, c.V0])
-    y0 = jnp.asarray([{"alpha": c.alpha0, "q": 0.0, "theta": c.theta0, "V": c.V0, "nz": c.nz0,
-                       "qdot": 0.0}[o] for o in outputs])
+    y0 = {"alpha": c.alpha0, "q": 0.0, "theta": c.theta0, "V": c.V0, "nz": c.nz0, "qdot": 0.0}
     rows = _linear_rows(c)
+    eye = jnp.eye(4 + len(SURFACE_INPUTS))
 
-    def matrices(p):
-        xdot, nz = rows(p)  # (4, 10) and (10,): d(x', nz)/d(x - x0, u - u0)
-        eye = jnp.eye(10)
+    def output_rows(p):
+        xdot, nz = rows(p)
         pick = {"alpha": eye[0], "q": eye[1], "theta": eye[2], "V": eye[3], "nz": nz, "qdot": xdot[1]}
-        return xdot, jnp.stack([pick[o] for o in outputs])
+        return jnp.stack([pick[o] for o in outputs])
 
-    def state_fn(x, u, p):
-        return matrices(p)[0] @ jnp.concatenate([x - x0, u - u0])
+    def offsets(M, m0):  # the constant column: m0 - M [x0; u0]
+        return m0 - M @ jnp.concatenate([x0, u0])
 
-    def output_fn(x, u, p):
-        return y0 + matrices(p)[1] @ jnp.concatenate([x - x0, u - u0])
+    def F(p):
+        return rows(p)[0][:, :4]
 
-    return Model(
-        LINEAR_STATES, SURFACE_INPUTS, outputs, state_fn, output_fn, _parameters(ref, estimated),
-        state_limits=_state_limits(LINEAR_STATES), name=name,
+    def G(p):
+        xdot = rows(p)[0]
+        return jnp.concatenate([xdot[:, 4:], offsets(xdot, 0.0)[:, None]], axis=1)
+
+    def H(p):
+        return output_rows(p)[:, :4]
+
+    def D(p):
+        Y = output_rows(p)
+        y_trim = jnp.asarray([y0[o] for o in outputs])
+        return jnp.concatenate([Y[:, 4:], offsets(Y, y_trim)[:, None]], axis=1)
+
+    return LinearModel(
+        LINEAR_STATES, SURFACE_INPUTS + (CONSTANT_INPUT,), outputs, _parameters(ref, estimated),
+        F=F, G=G, H=H, D=D, state_limits=_state_limits(LINEAR_STATES), name=name,
     )
 
 
@@ -307,24 +307,73 @@ def _linear_rows(c: TrimConstants):
     return rows
 
 
-def linear_matrices(model: Model, params: Mapping[str, float] | None = None):
+def linear_matrices(model: LinearModel, params: Mapping[str, float] | None = None):
     """(F, G, H, D) of a :func:`linear_model` at ``params`` (default: its values), numpy.
 
-    ``x' = F (x - x0) + G (u - u0)`` and ``y - y0 = H (x - x0) + D (u - u0)``; the matrices are
-    the Jacobians of the model functions (exact anywhere: the model is affine). For a
+    ``x' = F (x - x0) + G (u - u0)`` and ``y - y0 = H (x - x0) + D (u - u0)`` over the
+    surfaces (the constant input's column, the trim offsets, left out). For a
     :func:`nonlinear_model` use ``jax.jacfwd`` at the trim point instead.
     """
-    if "h" in model.states:
-        raise ValueError("linear_matrices: expects a linear_model (this one has an altitude state)")
+    if not isinstance(model, LinearModel):
+        raise ValueError("linear_matrices: expects a linear_model (a ped_jax.LinearModel)")
     p = {k: jnp.float64(v) for k, v in {**model.default_params(), **dict(params or {})}.items()}
-    nx, nu = len(model.states), len(model.inputs)
-    z = jnp.zeros(nx + nu)
+    F, G, H, D = (np.asarray(a) for a in _matrices(model.F, model.G, model.H, model.D, p))
+    return F, G[:, :-1], H, D[:, :-1]
 
-    def f(z):
-        return model.state_fn(z[:nx], z[nx:], p), model.output_fn(z[:nx], z[nx:], p)
 
-    Jf, Jh = jax.jit(jax.jacfwd(f))(z)
-    return tuple(np.asarray(a) for a in (Jf[:, :nx], Jf[:, nx:], Jh[:, :nx], Jh[:, nx:]))
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _matrices(F, G, H, D, p):  # one small program instead of many eager operations
+    return F(p), G(p), H(p), D(p)
+
+
+def _nonlinear_rhs(c: TrimConstants, altitude: bool):
+    """(x, u, p) -> (x', nz) of the nonlinear kinematic model (see the module docstring)."""
+    m, g, S, cbar, Iy, T = c.mass, c.g, c.S, c.cbar, c.Iy, c.thrust
+    c0 = jnp.asarray([c.CT0, c.CN0, c.Cm0])
+    r0 = jnp.asarray([c.alpha0, 0.0, c.M0] + list(c.surfaces0))
+    atm = _atmosphere_taylor(c.h0)
+    mu_ = S * cbar / (4.0 * m)  # k * (cos(a) qbar S / (m V)) = cos(a) rho mu_
+    nu_ = S * cbar**3 / (8.0 * Iy)  # k^2 * (qbar S cbar / Iy) = rho nu_
+
+    def implicit(p, cnb, cmb, ka0, mu, nu, kn):
+        # the alphadot / qdot / nz terms, solved for (CN, Cm): with alphadot_hat = k a0_ -
+        # rho mu_ cos(a) CN and qdot_hat = rho nu_ Cm the system is 2x2 linear
+        m11 = 1.0 + p["CN_alphadot"] * mu - p["CN_nz"] * kn
+        m12 = -p["CN_qdot"] * nu
+        m21 = p["Cm_alphadot"] * mu - p["Cm_nz"] * kn
+        m22 = 1.0 - p["Cm_qdot"] * nu
+        r1 = cnb - p["CN_nz"] * c.nz0 + p["CN_alphadot"] * ka0
+        r2 = cmb - p["Cm_nz"] * c.nz0 + p["Cm_alphadot"] * ka0
+        inv_det = 1.0 / (m11 * m22 - m12 * m21)
+        return (m22 * r1 - m12 * r2) * inv_det, (m11 * r2 - m21 * r1) * inv_det
+
+    def rhs(x, u, p):
+        alpha, q, theta, V = x[0], x[1], x[2], x[3]
+        if altitude:
+            dh = x[4] - c.h0
+            rho = atm[0] + dh * (atm[1] + 0.5 * dh * atm[2])
+            inv_a = atm[3] + dh * (atm[4] + 0.5 * dh * atm[5])
+        else:
+            rho, inv_a = c.rho0, 1.0 / c.a0
+        inv_V = 1.0 / V
+        qs = 0.5 * rho * V * V * S
+        k = (0.5 * cbar) * inv_V
+        # linear aerodynamics: [CT, CN, Cm] = C0 + A(p) (r - r0), r = (alpha, q_hat, M, surfaces)
+        r = jnp.concatenate([jnp.stack([alpha, k * q, V * inv_a]), u]) - r0
+        ctc, cnb, cmb = c0 + _aero_matrix(p) @ r
+        sa, ca, sth, cth = jnp.sin(alpha), jnp.cos(alpha), jnp.sin(theta), jnp.cos(theta)
+        fx = (qs * ctc + T) / m - g * sth  # along body x: aero + thrust + gravity
+        a0_ = q + (ca * g * cth - sa * fx) * inv_V  # alphadot without the normal force
+        kn = qs / (m * g)
+        cn, cm = implicit(p, cnb, cmb, k * a0_, rho * mu_ * ca, rho * nu_, kn)
+        ad = a0_ - (ca * qs / m) * inv_V * cn
+        qd = (qs * cbar / Iy) * cm
+        fz = g * cth - qs * cn / m  # along body z (down): gravity - normal force
+        Vdot = ca * fx + sa * fz
+        rates = [ad, qd, q, Vdot] + ([V * (sth * ca - cth * sa)] if altitude else [])
+        return jnp.stack(rates), kn * cn
+
+    return rhs
 
 
 def nonlinear_model(
@@ -345,52 +394,7 @@ def nonlinear_model(
     ref = table1_reference(record) if reference is None else dict(reference)
     outputs = _check_outputs(outputs)
     states = NONLINEAR_STATES if altitude else LINEAR_STATES
-    m, g, S, cbar, Iy, T = c.mass, c.g, c.S, c.cbar, c.Iy, c.thrust
-
-    c0 = jnp.asarray([c.CT0, c.CN0, c.Cm0])
-    r0 = jnp.asarray([c.alpha0, 0.0, c.M0] + list(c.surfaces0))
-    atm = _atmosphere_taylor(c.h0)
-    mu_ = S * cbar / (4.0 * m)  # k * (cos(a) qbar S / (m V)) = cos(a) rho mu_
-    nu_ = S * cbar**3 / (8.0 * Iy)  # k^2 * (qbar S cbar / Iy) = rho nu_
-
-    def rhs(x, u, p):
-        alpha, q, theta, V = x[0], x[1], x[2], x[3]
-        if altitude:
-            dh = x[4] - c.h0
-            rho = atm[0] + dh * (atm[1] + 0.5 * dh * atm[2])
-            inv_a = atm[3] + dh * (atm[4] + 0.5 * dh * atm[5])
-        else:
-            rho, inv_a = c.rho0, 1.0 / c.a0
-        inv_V = 1.0 / V
-        qs = 0.5 * rho * V * V * S
-        k = (0.5 * cbar) * inv_V
-        # linear aerodynamics: [CT, CN, Cm] = C0 + A(p) (r - r0), r = (alpha, q_hat, M, surfaces)
-        r = jnp.concatenate([jnp.stack([alpha, k * q, V * inv_a]), u]) - r0
-        ctc, cnb, cmb = c0 + _aero_matrix(p) @ r
-        sa, ca, sth, cth = jnp.sin(alpha), jnp.cos(alpha), jnp.sin(theta), jnp.cos(theta)
-        fx = (qs * ctc + T) / m - g * sth  # along body x: aero + thrust + gravity
-        a0_ = q + (ca * g * cth - sa * fx) * inv_V  # alphadot without the normal force
-        kn = qs / (m * g)
-        # implicit alphadot / qdot / nz terms, solved for (CN, Cm): with the normalised rates
-        # alphadot_hat = k a0_ - rho mu_ cos(a) CN and qdot_hat = rho nu_ Cm the system is
-        # 2x2 linear with coefficients that depend on cos(a), rho and qbar only.
-        mu, nu = rho * mu_ * ca, rho * nu_
-        m11 = 1.0 + p["CN_alphadot"] * mu - p["CN_nz"] * kn
-        m12 = -p["CN_qdot"] * nu
-        m21 = p["Cm_alphadot"] * mu - p["Cm_nz"] * kn
-        m22 = 1.0 - p["Cm_qdot"] * nu
-        ka0 = k * a0_
-        r1 = cnb - p["CN_nz"] * c.nz0 + p["CN_alphadot"] * ka0
-        r2 = cmb - p["Cm_nz"] * c.nz0 + p["Cm_alphadot"] * ka0
-        inv_det = 1.0 / (m11 * m22 - m12 * m21)
-        cn = (m22 * r1 - m12 * r2) * inv_det
-        cm = (m11 * r2 - m21 * r1) * inv_det
-        ad = a0_ - (ca * qs / m) * inv_V * cn
-        qd = (qs * cbar / Iy) * cm
-        fz = g * cth - qs * cn / m  # along body z (down): gravity - normal force
-        Vdot = ca * fx + sa * fz
-        rates = [ad, qd, q, Vdot] + ([V * (sth * ca - cth * sa)] if altitude else [])
-        return jnp.stack(rates), kn * cn
+    rhs = _nonlinear_rhs(c, altitude)
 
     # Rematerialised: the sensitivities recompute the right-hand side instead of storing its
     # intermediates per step, which cuts the compile time of an estimation to a third
@@ -411,7 +415,8 @@ def nonlinear_model(
 
 # -- maneuvers -------------------------------------------------------------------------
 MANEUVER_UNITS = {
-    "eta_can": "rad", "eta1": "rad", "eta2": "rad", "eta3": "rad", "eta4": "rad", "eps": "rad",
+    "one": "-", "eta_can": "rad", "eta1": "rad", "eta2": "rad", "eta3": "rad", "eta4": "rad",
+    "eps": "rad",
     "alpha": "rad", "q": "rad/s", "theta": "rad", "V": "m/s", "nz": "g", "qdot": "rad/s^2", "h": "m",
 }
 MANEUVER_OUTPUTS = ("alpha", "q", "theta", "V", "nz", "qdot", "h")
@@ -426,7 +431,8 @@ def maneuver_from_record(
 ) -> Maneuver:
     """The record as a :class:`ped_jax.Maneuver` for the estimation models.
 
-    Inputs :data:`SURFACE_INPUTS`, outputs ``alpha, q, theta, V, nz, qdot, h`` as recorded
+    Inputs :data:`SURFACE_INPUTS` and the constant ``one``, outputs ``alpha, q, theta, V, nz,
+    qdot, h`` as recorded
     (``noisy`` or clean channels). ``initial="trim mean"`` sets the initial state of each of the
     ``model``'s states (default: the nonlinear model's) to the mean of the record's trim segment
     (t < the 3211 start, 24 samples): the flight-test practice, which keeps the measurement noise
@@ -435,6 +441,7 @@ def maneuver_from_record(
     ch = record.noisy if noisy else record.clean
     t = np.asarray(record.t)
     inputs = {s: np.asarray(getattr(ch, s)) for s in SURFACE_INPUTS}
+    inputs[CONSTANT_INPUT] = np.ones(t.size)
     outputs = {o: np.asarray(getattr(ch, o)) for o in MANEUVER_OUTPUTS}
     states = NONLINEAR_STATES if model is None else model.states
     if initial == "trim mean":
@@ -449,26 +456,19 @@ def maneuver_from_record(
 
 # -- data generated by an estimation model: the no-model-error case ----------------------
 @eqx.filter_jit
-def _closed_loop(model_fns, params, x0, stick, u_trim, delta0, alpha0, dt, substeps, fcs):
+def _closed_loop(model_fns, n_inputs, params, x0, stick, u_trim, delta0, alpha0, dt, substeps, fcs):
+    """The estimation model flown with the simulator's flight control system and actuators."""
     state_fn, output_fn = model_fns
-    nx = x0.shape[0]
-    act = fcs.actuators
-    w_te, w_te_q = jnp.asarray(fcs.w_te), jnp.asarray(fcs.w_te_q)
+    nx, n_extra = x0.shape[0], n_inputs - len(SURFACE_INPUTS)  # the constant input, if any
 
-    def commands(x, xf):
-        d_a = -fcs.k_alpha * (x[0] - alpha0) + fcs.k_stick * xf
-        d_q = -fcs.k_q * x[1]
-        can = fcs.w_can * (delta0 + d_a) + fcs.w_can_q * d_q
-        te = -w_te * (delta0 + d_a) - w_te_q * d_q
-        eps = fcs.k_eps * (x[0] - fcs.alpha_eps)
-        return jnp.concatenate([jnp.stack([can]), te, jnp.stack([eps, jnp.zeros(())])])
+    def inputs(pos):
+        return jnp.concatenate([pos[:6], jnp.ones(n_extra)])
 
     def f(z, s):
         x, pos, xf = z[:nx], z[nx:nx + 7], z[nx + 7]
-        xdot = state_fn(x, pos[:6], params)
-        pdot = actuator_rates(act, pos, commands(x, xf))
-        xfdot = (shaped_stick(fcs, s) - xf) / fcs.tau_stick
-        return jnp.concatenate([xdot, pdot, jnp.stack([xfdot])])
+        cmd = surface_commands(fcs, x[0], x[1], xf, alpha0, delta0)
+        pdot, xfdot = controller_rates(fcs, pos, xf, cmd, s)
+        return jnp.concatenate([state_fn(x, inputs(pos), params), pdot, jnp.stack([xfdot])])
 
     h = dt / substeps
 
@@ -480,7 +480,7 @@ def _closed_loop(model_fns, params, x0, stick, u_trim, delta0, alpha0, dt, subst
 
     z0 = jnp.concatenate([x0, u_trim, jnp.zeros(1)])
     _, zs = jax.lax.scan(sample, z0, stick)
-    X, U = zs[:, :nx], zs[:, nx:nx + 6]
+    X, U = zs[:, :nx], jax.vmap(inputs)(zs[:, nx:nx + 7])
     Y = jax.vmap(lambda x, u: output_fn(x, u, params))(X, U)
     return X, U, Y
 
@@ -536,7 +536,7 @@ def model_maneuver(record, model: Model, params: Mapping[str, float] | None = No
     u_trim = jnp.concatenate([jnp.asarray(c.surfaces0), jnp.zeros(1)])
     stick = jnp.asarray(record.maneuver.stick_samples())
     dt = float(record.constants.dt)
-    X, U, Y = _closed_loop((model.state_fn, model.output_fn), p, x0, stick, u_trim,
+    X, U, Y = _closed_loop((model.state_fn, model.output_fn), len(model.inputs), p, x0, stick, u_trim,
                            jnp.float64(record.trim.delta_pitch), c.alpha0, dt, substeps, fcs)
     if consistent:
         X = _consistent_states(model, p, x0, U, dt, 40)
@@ -545,14 +545,15 @@ def model_maneuver(record, model: Model, params: Mapping[str, float] | None = No
     outputs = {o: Y[:, i] for i, o in enumerate(model.outputs)}
     outputs.update({s: X[:, i] for i, s in enumerate(model.states) if s not in outputs})
     inputs = {s: U[:, i] for i, s in enumerate(SURFACE_INPUTS)}
+    inputs[CONSTANT_INPUT] = np.ones(U.shape[0])
     return Maneuver(np.asarray(record.t), inputs, outputs, name=name,
                     initial_state={s: float(x0[i]) for i, s in enumerate(model.states)},
                     units=MANEUVER_UNITS)
 
 
 __all__ = [
-    "SURFACE_INPUTS", "ESTIMATED", "START_OFFSETS_PCT", "PAPER_FINAL_OFFSETS_PCT", "TABLE1_NAMES",
+    "SURFACE_INPUTS", "CONSTANT_INPUT", "ESTIMATED", "TABLE1_NAMES",
     "LINEAR_STATES", "NONLINEAR_STATES", "OUTPUTS", "TrimConstants", "trim_constants",
-    "table1_reference", "start_values", "linear_model", "linear_matrices", "nonlinear_model",
+    "table1_reference", "linear_model", "linear_matrices", "nonlinear_model",
     "maneuver_from_record", "model_maneuver", "MANEUVER_UNITS",
 ]

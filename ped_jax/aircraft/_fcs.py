@@ -25,14 +25,11 @@ import numpy as np
 
 from ._aero import SURFACES, AeroData
 from ._airframe import Airframe
-from ._eom import N_RIGID, air_data, rigid_body_rhs
+from ._eom import N_RIGID, RIGID_STATES, air_data, rigid_body_rhs
 
 N_SURF = len(SURFACES)
 N_STATES = N_RIGID + N_SURF + 1  # rigid body, actuators, stick prefilter
-STATE_NAMES = (
-    ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "x_n", "y_e", "h")
-    + tuple(f"act_{s}" for s in SURFACES) + ("stick_filter",)
-)
+STATE_NAMES = RIGID_STATES + tuple(f"act_{s}" for s in SURFACES) + ("stick_filter",)
 
 _D2R = np.pi / 180.0
 
@@ -83,10 +80,10 @@ def trim_surfaces(fcs: FCS, delta0, alpha0):
     ])
 
 
-def surface_commands(fcs: FCS, x, alpha, beta, alpha0, delta0):
-    """Surface commands (7,) [rad] from the full state ``x`` and the trim reference."""
-    p, q, r, phi, xf = x[3], x[4], x[5], x[6], x[N_STATES - 1]
-    d_a = -fcs.k_alpha * (alpha - alpha0) + fcs.k_stick * xf
+def surface_commands(fcs: FCS, alpha, q, stick_filter, alpha0, delta0, beta=0.0, p=0.0, r=0.0, phi=0.0):
+    """Surface commands (7,) [rad] of the control laws, from the sensed motion and the trim
+    reference; the lateral quantities default to zero (symmetric flight)."""
+    d_a = -fcs.k_alpha * (alpha - alpha0) + fcs.k_stick * stick_filter
     d_q = -fcs.k_q * q
     d_roll = -fcs.k_p * p - fcs.k_phi * phi
     w_te, w_te_q, ra = jnp.asarray(fcs.w_te), jnp.asarray(fcs.w_te_q), jnp.asarray(fcs.roll_alloc)
@@ -94,7 +91,13 @@ def surface_commands(fcs: FCS, x, alpha, beta, alpha0, delta0):
     te = -w_te * (delta0 + d_a) - w_te_q * d_q + ra * d_roll
     eps = fcs.k_eps * (alpha - fcs.alpha_eps)
     zeta = fcs.k_r * r - fcs.k_beta * beta
-    return jnp.concatenate([jnp.stack([can]), te, jnp.stack([eps, zeta])])
+    return jnp.concatenate([jnp.stack([can]), te, jnp.stack([eps, jnp.asarray(zeta, can.dtype)])])
+
+
+def controller_rates(fcs: FCS, positions, stick_filter, commands, stick):
+    """Rates of the actuator positions (7,) and of the stick prefilter."""
+    return (actuator_rates(fcs.actuators, positions, commands),
+            (shaped_stick(fcs, stick) - stick_filter) / fcs.tau_stick)
 
 
 def actuator_rates(act: Actuators, pos, cmd):
@@ -121,16 +124,17 @@ def closed_loop_rhs(aircraft: Aircraft, x, stick, alpha0, delta0, thrust):
     af, fcs = aircraft.airframe, aircraft.fcs
     xr = x[:N_RIGID]
     pos = x[N_RIGID:N_RIGID + N_SURF]
+    xf = x[N_STATES - 1]
     ad = air_data(xr, af)
-    cmd = surface_commands(fcs, x, ad["alpha"], ad["beta"], alpha0, delta0)
+    cmd = surface_commands(fcs, ad["alpha"], x[4], xf, alpha0, delta0, beta=ad["beta"], p=x[3],
+                           r=x[5], phi=x[6])
     xr_dot, aux = rigid_body_rhs(af, aircraft.aero, xr, pos, thrust)
-    pos_dot = actuator_rates(fcs.actuators, pos, cmd)
-    xf_dot = (shaped_stick(fcs, stick) - x[N_STATES - 1]) / fcs.tau_stick
+    pos_dot, xf_dot = controller_rates(fcs, pos, xf, cmd, stick)
     aux = dict(aux, commands=cmd)
     return jnp.concatenate([xr_dot, pos_dot, jnp.stack([xf_dot])]), aux
 
 
 __all__ = [
     "N_SURF", "N_STATES", "STATE_NAMES", "Actuators", "FCS", "Aircraft", "shaped_stick",
-    "trim_surfaces", "surface_commands", "actuator_rates", "closed_loop_rhs",
+    "trim_surfaces", "surface_commands", "actuator_rates", "controller_rates", "closed_loop_rhs",
 ]

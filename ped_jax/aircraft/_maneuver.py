@@ -15,124 +15,88 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._integrate import TABLEAUS, rk_step_looped
+from ..examples import multistep_3211
+from ._aero import SURFACES
 from ._airframe import FlightPoint
-from ._eom import N_RIGID
+from ._eom import N_RIGID, RIGID_STATES
 from ._fcs import N_SURF, Aircraft, closed_loop_rhs
 from ._trim import TrimPoint, default_aircraft, trim
 
-CHANNELS = (
-    "stick", "eta_can", "eta1", "eta2", "eta3", "eta4", "eps", "zeta",
-    "alpha", "beta", "V", "mach", "qbar", "p", "q", "r", "phi", "theta", "psi",
-    "u", "v", "w", "h", "ax", "ay", "az", "nx", "ny", "nz", "pdot", "qdot", "rdot",
-    "alphadot", "gamma",
-)
-"""Channel names of :class:`Channels`."""
+_D = np.pi / 180.0
 
-CHANNEL_UNITS = dict(
-    stick="-", eta_can="rad", eta1="rad", eta2="rad", eta3="rad", eta4="rad", eps="rad",
-    zeta="rad", alpha="rad", beta="rad", V="m/s", mach="-", qbar="Pa", p="rad/s", q="rad/s",
-    r="rad/s", phi="rad", theta="rad", psi="rad", u="m/s", v="m/s", w="m/s", h="m",
-    ax="m/s^2", ay="m/s^2", az="m/s^2", nx="g", ny="g", nz="g", pdot="rad/s^2",
-    qdot="rad/s^2", rdot="rad/s^2", alphadot="rad/s", gamma="rad",
+# name, unit, white measurement noise (1 sigma, in the unit): the one list of the channels.
+# Noise: typical flight-test instrumentation (vanes/INS 0.05 deg, rate gyros 0.1 deg/s,
+# accelerometers 0.005 g, air data 0.3 m/s, 25 Pa). The surfaces and the stick, the inputs of
+# estimation, are left clean, as in the paper (noise on the motion only).
+_CHANNEL_TABLE = (
+    ("stick", "-", 0.0), ("eta_can", "rad", 0.0), ("eta1", "rad", 0.0), ("eta2", "rad", 0.0),
+    ("eta3", "rad", 0.0), ("eta4", "rad", 0.0), ("eps", "rad", 0.0), ("zeta", "rad", 0.0),
+    ("alpha", "rad", 0.05 * _D), ("beta", "rad", 0.05 * _D), ("V", "m/s", 0.3), ("mach", "-", 0.001),
+    ("qbar", "Pa", 25.0), ("p", "rad/s", 0.1 * _D), ("q", "rad/s", 0.1 * _D), ("r", "rad/s", 0.1 * _D),
+    ("phi", "rad", 0.05 * _D), ("theta", "rad", 0.05 * _D), ("psi", "rad", 0.05 * _D),
+    ("u", "m/s", 0.3), ("v", "m/s", 0.3), ("w", "m/s", 0.3), ("h", "m", 1.0),
+    ("ax", "m/s^2", 0.05), ("ay", "m/s^2", 0.05), ("az", "m/s^2", 0.05),
+    ("nx", "g", 0.005), ("ny", "g", 0.005), ("nz", "g", 0.005),
+    ("pdot", "rad/s^2", 0.5 * _D), ("qdot", "rad/s^2", 0.5 * _D), ("rdot", "rad/s^2", 0.5 * _D),
+    ("alphadot", "rad/s", 0.5 * _D), ("gamma", "rad", 0.05 * _D),
 )
+CHANNELS = tuple(row[0] for row in _CHANNEL_TABLE)
+"""Channel names of :class:`Channels`, in their column order."""
+CHANNEL_UNITS = {name: unit for name, unit, _ in _CHANNEL_TABLE}
 """Units of each channel. ax, ay, az are body-axis specific forces (accelerometers at the
 CG: aerodynamic + thrust force / mass); nx = ax/g, ny = ay/g, nz = -az/g (= cos(alpha) ~ 1 in
 level flight). gamma = asin(hdot / V) is the flight-path angle."""
+_COLUMN = {name: k for k, name in enumerate(CHANNELS)}
 
 
 class Channels(eqx.Module):
-    """Time histories (n_samples,) of every recorded channel; see :data:`CHANNEL_UNITS`."""
+    """Time histories of every recorded channel: ``ch.alpha`` is the (n_samples,) column of
+    ``alpha`` (see :data:`CHANNEL_UNITS`); ``values`` holds them all, (n_samples, 34)."""
 
-    stick: jnp.ndarray
-    eta_can: jnp.ndarray
-    eta1: jnp.ndarray
-    eta2: jnp.ndarray
-    eta3: jnp.ndarray
-    eta4: jnp.ndarray
-    eps: jnp.ndarray
-    zeta: jnp.ndarray
-    alpha: jnp.ndarray
-    beta: jnp.ndarray
-    V: jnp.ndarray
-    mach: jnp.ndarray
-    qbar: jnp.ndarray
-    p: jnp.ndarray
-    q: jnp.ndarray
-    r: jnp.ndarray
-    phi: jnp.ndarray
-    theta: jnp.ndarray
-    psi: jnp.ndarray
-    u: jnp.ndarray
-    v: jnp.ndarray
-    w: jnp.ndarray
-    h: jnp.ndarray
-    ax: jnp.ndarray
-    ay: jnp.ndarray
-    az: jnp.ndarray
-    nx: jnp.ndarray
-    ny: jnp.ndarray
-    nz: jnp.ndarray
-    pdot: jnp.ndarray
-    qdot: jnp.ndarray
-    rdot: jnp.ndarray
-    alphadot: jnp.ndarray
-    gamma: jnp.ndarray
+    values: jnp.ndarray
+
+    def __getattr__(self, name):
+        if name in _COLUMN:
+            return self.values[:, _COLUMN[name]]
+        raise AttributeError(f"{type(self).__name__} has no channel or attribute {name!r}")
+
+    @classmethod
+    def from_dict(cls, columns: dict) -> Channels:
+        """From a mapping of every channel name to its (n_samples,) history."""
+        missing = [n for n in CHANNELS if n not in columns]
+        if missing:
+            raise ValueError(f"channels: missing {missing}")
+        return cls(jnp.stack([jnp.asarray(columns[n], float) for n in CHANNELS], axis=-1))
 
     def stack(self, names=CHANNELS) -> jnp.ndarray:
         """Channels ``names`` as columns of an (n_samples, len(names)) array."""
-        return jnp.stack([getattr(self, n) for n in names], axis=-1)
+        return self.values[:, np.array([_COLUMN[n] for n in names], dtype=int)]
 
     def as_dict(self) -> dict:
         """Channel name -> (n_samples,) array."""
-        return {n: getattr(self, n) for n in CHANNELS}
-
-
-_D = np.pi / 180.0
+        return {n: self.values[:, k] for n, k in _COLUMN.items()}
 
 
 class NoiseLevels(eqx.Module):
     """White measurement noise, 1 sigma per channel, in the channel's SI unit.
 
-    Defaults: typical flight-test instrumentation (vanes/INS 0.05 deg, rate gyros 0.1 deg/s,
-    accelerometers 0.005 g, air data 0.3 m/s, 25 Pa). The surfaces and the stick, the
-    inputs of estimation, are left clean, as in the paper (noise on the motion only); set
-    their sigmas to add it. Every channel gets independent noise.
+    ``NoiseLevels()`` holds the defaults (typical flight-test instrumentation, the motion only);
+    ``NoiseLevels(alpha=0.1 * pi / 180, eta_can=0.01)`` changes some. Every channel gets
+    independent noise. ``levels.alpha`` reads one; ``levels.sigma`` holds them all.
     """
 
-    stick: float = 0.0
-    eta_can: float = 0.0
-    eta1: float = 0.0
-    eta2: float = 0.0
-    eta3: float = 0.0
-    eta4: float = 0.0
-    eps: float = 0.0
-    zeta: float = 0.0
-    alpha: float = 0.05 * _D
-    beta: float = 0.05 * _D
-    V: float = 0.3
-    mach: float = 0.001
-    qbar: float = 25.0
-    p: float = 0.1 * _D
-    q: float = 0.1 * _D
-    r: float = 0.1 * _D
-    phi: float = 0.05 * _D
-    theta: float = 0.05 * _D
-    psi: float = 0.05 * _D
-    u: float = 0.3
-    v: float = 0.3
-    w: float = 0.3
-    h: float = 1.0
-    ax: float = 0.05
-    ay: float = 0.05
-    az: float = 0.05
-    nx: float = 0.005
-    ny: float = 0.005
-    nz: float = 0.005
-    pdot: float = 0.5 * _D
-    qdot: float = 0.5 * _D
-    rdot: float = 0.5 * _D
-    alphadot: float = 0.5 * _D
-    gamma: float = 0.05 * _D
+    sigma: tuple = eqx.field(static=True)
+
+    def __init__(self, **sigmas):
+        unknown = sorted(set(sigmas) - set(CHANNELS))
+        if unknown:
+            raise ValueError(f"NoiseLevels: {unknown} are not channels; channels are {list(CHANNELS)}")
+        self.sigma = tuple(float(sigmas.get(n, default)) for n, _, default in _CHANNEL_TABLE)
+
+    def __getattr__(self, name):
+        if name in _COLUMN:
+            return self.sigma[_COLUMN[name]]
+        raise AttributeError(f"{type(self).__name__} has no channel or attribute {name!r}")
 
 
 class Maneuver3211(eqx.Module):
@@ -144,40 +108,21 @@ class Maneuver3211(eqx.Module):
     dt: float = 0.0125
     n_samples: int = 236
     substeps: int = 4
-    units: tuple = (3, 2, 1, 1)
-    signs: tuple = (1.0, -1.0, 1.0, -1.0)
 
-    def _samples(self, t):
-        k = round(t / self.dt)
-        if abs(k * self.dt - t) > 1e-9:
-            raise ValueError(f"{t} s is not a multiple of dt = {self.dt} s")
-        return k
+    def stick(self, t) -> np.ndarray:
+        """The pitch stick at times ``t`` [s] (:func:`ped_jax.examples.multistep_3211`)."""
+        return multistep_3211(t, t_start=self.t_start, unit=self.unit, amplitude=self.amplitude)
 
     def stick_samples(self) -> np.ndarray:
-        """Stick value held over each sample interval, (n_samples,)."""
-        k0, ku = self._samples(self.t_start), self._samples(self.unit)
-        s = np.zeros(self.n_samples)
-        k = k0
-        for n_units, sign in zip(self.units, self.signs):
-            s[k:k + n_units * ku] = sign * self.amplitude
-            k += n_units * ku
-        if k > self.n_samples - 1:
+        """Stick value held over each sample interval, (n_samples,): its value at mid-interval."""
+        if self.t_end > (self.n_samples - 1) * self.dt + 1e-9:
             raise ValueError("the 3211 does not fit in the record")
-        return s
+        return self.stick((np.arange(self.n_samples) + 0.5) * self.dt)
 
     @property
     def t_end(self) -> float:
         """End of the 3211 [s] (stick centred afterwards)."""
-        return self.t_start + sum(self.units) * self.unit
-
-
-def stick_3211(t, maneuver: Maneuver3211 = Maneuver3211()):
-    """Pitch stick of the 3211 at times ``t`` [s] (piecewise constant, left-closed intervals)."""
-    t = jnp.asarray(t, float)
-    k = jnp.floor((t - maneuver.t_start) / maneuver.unit + 1e-9).astype(int)
-    levels = jnp.asarray(np.repeat(np.asarray(maneuver.signs), np.asarray(maneuver.units)))
-    inside = (k >= 0) & (k < levels.shape[0])
-    return jnp.where(inside, maneuver.amplitude * levels[jnp.clip(k, 0, levels.shape[0] - 1)], 0.0)
+        return self.t_start + 7 * self.unit
 
 
 class FlightConstants(eqx.Module):
@@ -228,7 +173,7 @@ class FlightRecord(eqx.Module):
     def inputs(self, noisy: bool = True) -> jnp.ndarray:
         """Longitudinal estimation inputs (n, 6): eta_can, eta1, eta2, eta3, eta4, eps [rad]."""
         ch = self.noisy if noisy else self.clean
-        return ch.stack(("eta_can", "eta1", "eta2", "eta3", "eta4", "eps"))
+        return ch.stack(SURFACES[:6])
 
 
 @eqx.filter_jit
@@ -249,15 +194,13 @@ def _simulate(aircraft: Aircraft, tp: TrimPoint, maneuver: Maneuver3211):
     _, (xs, xdot, aux) = jax.lax.scan(sample, tp.x0, stick)
     g = aircraft.airframe.g
     pos = xs[:, N_RIGID:N_RIGID + N_SURF]
-    rig = {n: xs[:, i] for i, n in enumerate(("u", "v", "w", "p", "q", "r", "phi", "theta", "psi"))}
-    ch = Channels(
-        stick=stick, eta_can=pos[:, 0], eta1=pos[:, 1], eta2=pos[:, 2], eta3=pos[:, 3],
-        eta4=pos[:, 4], eps=pos[:, 5], zeta=pos[:, 6], alpha=aux["alpha"], beta=aux["beta"],
-        V=aux["V"], mach=aux["mach"], qbar=aux["qbar"], h=xs[:, 11],
-        ax=aux["ax"], ay=aux["ay"], az=aux["az"], nx=aux["ax"] / g, ny=aux["ay"] / g,
-        nz=-aux["az"] / g, pdot=xdot[:, 3], qdot=xdot[:, 4], rdot=xdot[:, 5],
-        alphadot=aux["alphadot"], gamma=jnp.arcsin(xdot[:, 11] / aux["V"]), **rig,
-    )
+    columns = {n: xs[:, i] for i, n in enumerate(RIGID_STATES) if n in CHANNEL_UNITS}
+    columns.update({s: pos[:, k] for k, s in enumerate(SURFACES)})
+    columns.update({k: aux[k] for k in ("alpha", "beta", "V", "mach", "qbar", "ax", "ay", "az",
+                                        "alphadot")})
+    columns.update(stick=stick, nx=aux["ax"] / g, ny=aux["ay"] / g, nz=-aux["az"] / g, pdot=xdot[:, 3],
+                   qdot=xdot[:, 4], rdot=xdot[:, 5], gamma=jnp.arcsin(xdot[:, 11] / aux["V"]))
+    ch = Channels.from_dict(columns)
     coeffs = {k: aux[k] for k in ("CT", "CY", "CN", "Cl", "Cm", "Cn")}
     t = jnp.arange(maneuver.n_samples) * maneuver.dt
     return t, ch, xs, aux["commands"], coeffs
@@ -265,8 +208,8 @@ def _simulate(aircraft: Aircraft, tp: TrimPoint, maneuver: Maneuver3211):
 
 def _add_noise(clean: Channels, levels: NoiseLevels, key):
     # one draw for all channels (eager: cheaper than compiling a jit of it)
-    z = jax.random.normal(key, (clean.stick.shape[0], len(CHANNELS)))
-    return Channels(**{n: getattr(clean, n) + getattr(levels, n) * z[:, i] for i, n in enumerate(CHANNELS)})
+    z = jax.random.normal(key, clean.values.shape)
+    return Channels(clean.values + jnp.asarray(levels.sigma)[None, :] * z)
 
 
 def simulate_3211(
@@ -306,6 +249,6 @@ def simulate_3211(
 
 
 __all__ = [
-    "CHANNELS", "CHANNEL_UNITS", "Channels", "NoiseLevels", "Maneuver3211", "stick_3211",
+    "CHANNELS", "CHANNEL_UNITS", "Channels", "NoiseLevels", "Maneuver3211",
     "FlightConstants", "FlightRecord", "simulate_3211",
 ]

@@ -16,6 +16,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._aero import AeroData, aero_coefficients
 from ._trim import TrimPoint, default_aircraft
@@ -91,6 +92,18 @@ def trim_coefficients(record_or_trim) -> dict[str, float]:
     return {"CT0": float(c[0]), "CN0": float(c[2]), "Cm0": float(c[4])}
 
 
+def _deviations(record, noisy: bool = False) -> dict:
+    """The linearisation variables along a record, less their trim values (rates normalised
+    with V0, as a linear model normalises them), name -> (n,) numpy array."""
+    pt = linearisation_point(record)
+    ch = record.noisy if noisy else record.clean
+    k = float(record.constants.cbar) / (2 * pt["V_0"])
+    dx = {"alpha": ch.alpha - pt["alpha_0"], "M": ch.mach - pt["M_0"], "q": ch.q * k,
+          "alphadot": ch.alphadot * k, "qdot": ch.qdot * k * k}
+    dx.update({n: getattr(ch, n) - pt[f"{n}_0"] for n in REFERENCE_INPUTS[5:]})
+    return {n: np.asarray(v) for n, v in dx.items()}
+
+
 def linearised_coefficients(record, noisy: bool = False, derivatives: dict | None = None) -> dict:
     """The linear reference model evaluated along a record: ``CT``, ``CN``, ``Cm`` (n,).
 
@@ -99,20 +112,41 @@ def linearised_coefficients(record, noisy: bool = False, derivatives: dict | Non
     """
     d = reference_derivatives(record) if derivatives is None else derivatives
     c0 = trim_coefficients(record)
-    pt = linearisation_point(record)
-    ch = record.noisy if noisy else record.clean
-    k = record.constants.cbar / (2 * pt["V_0"])
-    dx = {
-        "alpha": ch.alpha - pt["alpha_0"], "M": ch.mach - pt["M_0"], "q": ch.q * k,
-        "alphadot": ch.alphadot * k, "qdot": ch.qdot * k * k,
-    }
-    dx.update({n: getattr(ch, n) - pt[f"{n}_0"] for n in REFERENCE_INPUTS[5:]})
+    dx = _deviations(record, noisy)
     return {c: c0[f"{c}0"] + sum(d[f"{c}_{v}"] * dx[v] for v in vs) for c, vs in _ORDER.items()}
 
+
+def linear_fit(record, free, derivatives: dict | None = None) -> dict[str, float]:
+    """The least-squares linear fit of the data set's true coefficients along a record.
+
+    For each coefficient (``CN``, ``Cm``) with derivatives in ``free`` (names as in
+    :data:`REFERENCE_NAMES`), its true history along the clean record, less the terms of the
+    other derivatives at their reference values, is fitted by the ``free`` derivatives and a
+    constant. Returns the fitted derivatives: how well derivatives at trim describe the data
+    set over the flown envelope (no dynamics, no noise), the bias the aerodynamic model alone
+    would leave in a linear-derivative model of this maneuver.
+    """
+    unknown = [n for n in free if n not in REFERENCE_NAMES or n.startswith("CT_")]
+    if unknown:
+        raise ValueError(f"linear_fit: {unknown} are not reference derivatives of CN or Cm "
+                         f"{[n for n in REFERENCE_NAMES if not n.startswith('CT_')]}")
+    ref = reference_derivatives(record) if derivatives is None else derivatives
+    dx = _deviations(record)
+    out = {}
+    for C in ("CN", "Cm"):
+        vs, mine = _ORDER[C], [n for n in free if n.split("_", 1)[0] == C]
+        if not mine:
+            continue
+        y = np.asarray(record.coefficients[C]) - sum(
+            ref[f"{C}_{v}"] * dx[v] for v in vs if f"{C}_{v}" not in mine)
+        X = np.stack([dx[n.split("_", 1)[1]] for n in mine] + [np.ones_like(y)], axis=1)
+        sol = np.linalg.lstsq(X, y, rcond=None)[0]
+        out.update({n: float(sol[i]) for i, n in enumerate(mine)})
+    return {n: out[n] for n in free}
 
 
 __all__ = [
     "REFERENCE_INPUTS", "REFERENCE_NAMES", "longitudinal_aero", "reference_point",
     "linearisation_point", "reference_jacobian", "reference_derivatives", "trim_coefficients",
-    "linearised_coefficients",
+    "linearised_coefficients", "linear_fit",
 ]

@@ -1,0 +1,1 @@
+"""Published experiments reproduced with ped_jax (``paper1990``: Preissler & Schaeufele, 1990)."""
