@@ -16,7 +16,7 @@ from ._assemble import to_result
 from ._coupling import Coupling, resolve_coupling
 from ._maneuver import Maneuver
 from ._model import Model
-from ._oem import PROGRESS_LABELS, SOLVERS, Settings
+from ._oem import SOLVERS, Settings
 from ._per_maneuver import layout
 from ._problem import (
     Problem, Transform, check_coupling, check_method, make_transform, measured_channels, prepare,
@@ -215,15 +215,28 @@ def _setup(model, maneuvers, o: _Options) -> tuple[Setup, list]:
 
 def run_setup(setup: Setup, data) -> EstimationResult:
     """The compiled program on a checked problem, and its result."""
-    settings = dataclasses.replace(setup.settings, progress=logger.isEnabledFor(logging.INFO))
-    PROGRESS_LABELS[:] = [c.label for c, _ in setup.schedule]
-    out = solve_jit(setup.problem, setup.method, setup.capacity, settings, setup.schedule_data(),
+    out = solve_jit(setup.problem, setup.method, setup.capacity, setup.settings, setup.schedule_data(),
                     setup.z0, setup.fixed_values, setup.tr, data)
     result = to_result(setup, jax.tree_util.tree_map(np.asarray, out), data)
-    logger.info("%s after %d iterations (%s)", result.status.value, result.iterations, result.coupling)
+    if logger.isEnabledFor(logging.INFO):
+        _log_iterations(result)
+        logger.info("%s after %d iterations (%s)", result.status.value, result.iterations, result.coupling)
     if result.fallback:
         logger.warning("fallback: %s", result.fallback)
     return result
+
+
+def _log_iterations(result: EstimationResult) -> None:
+    """The per-iteration progress, from the history: an estimation takes milliseconds, and
+    logging from inside the program (a host callback) would keep it out of the persistent cache."""
+    h = result.history
+    for s, stage in enumerate(result.stages):
+        rows = np.flatnonzero(h.stage == s)
+        for i, k in enumerate(rows):
+            logger.info("  %-14s iteration %2d  cost %14.6f  det R %11.4e  step %10.3e", stage.coupling, i,
+                        h.cost[k], h.det_R[k], h.step_norm[k])
+        if stage.status == "diverged":
+            logger.info("  %-14s %s", stage.coupling, stage.message)
 
 
 def estimate(

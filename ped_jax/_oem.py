@@ -14,8 +14,6 @@ stage serves every coupling and every schedule of a problem.
 
 from __future__ import annotations
 
-import logging
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -27,7 +25,6 @@ from ._problem import Problem, Transform, noise_covariance, weighted, weighted_j
 from ._status import CONVERGED, DIVERGED, MAX_ITERATIONS, SINGULAR, SKIPPED
 from ._types import Array, Bool, Float, Int
 
-logger = logging.getLogger("ped_jax")
 SOLVERS = ("gauss-newton", "levenberg-marquardt")
 _OPTIONS = {"jac": "fwd"}
 _TAGS = frozenset()
@@ -60,8 +57,6 @@ class Settings(eqx.Module):
     """... or when the ML cost changes by less than cost_tol * (1 + |cost|)."""
     max_rejections: int = eqx.field(static=True, default=20)
     """Levenberg-Marquardt: rejected trial steps allowed on top of the iterations."""
-    progress: bool = eqx.field(static=True, default=False)
-    """Log each iteration to the 'ped_jax' logger as it happens."""
 
 
 class History(eqx.Module):
@@ -216,8 +211,6 @@ class Stage(eqx.Module):
             )
             nonfinite = accept & ~jnp.all(jnp.isfinite(eqx.combine(dyn, static).y_eval))
             record = (accept | (first & stop)) & (i < H)  # a diverged start is recorded too
-            if self.settings.progress:
-                jax.debug.callback(_progress, s, record, c.n_acc, cost, det_R, step_norm, failed)
 
             def put(arr, v):
                 return jnp.where(record, arr.at[i].set(v), arr)
@@ -244,19 +237,6 @@ class Stage(eqx.Module):
             )
 
         return jax.lax.while_loop(lambda c: ~c.done, body, state)
-
-
-# The stage labels of the run in progress, for the progress log (host side).
-PROGRESS_LABELS: list[str] = []
-
-
-def _progress(s, record, i, cost, det_R, step, failed):
-    label = PROGRESS_LABELS[int(s)] if int(s) < len(PROGRESS_LABELS) else f"stage {int(s)}"
-    if bool(record):
-        logger.info("  %-14s iteration %2d  cost %14.6f  det R %11.4e  step %10.3e%s", label, int(i),
-                    float(cost), float(det_R), float(step), "  DIVERGED" if bool(failed) else "")
-    elif bool(failed):
-        logger.info("  %-14s diverged", label)
 
 
 def covariance(M):
