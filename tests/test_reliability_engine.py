@@ -3,7 +3,6 @@ scale, the real cause of a divergence, bounded resources, faults injected mid-it
 
 import os
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
