@@ -9,7 +9,6 @@ as data, so one compiled program serves every coupling.
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 
 from ._problem import Problem, Transform, residuals
 from ._structured import structured_errors_and_jacobian
@@ -30,8 +29,6 @@ def errors_and_jacobian(problem: Problem, KO, theta, fixed, data):
 
 def errors_and_jacobian_z(problem: Problem, KO, z, tr: Transform, fixed, data):
     """As :func:`errors_and_jacobian`, with respect to the solver's unbounded variables z."""
-    theta = tr.theta(problem.kinds, z)
-    # The transform is element-wise: its Jacobian is the diagonal dθ/dz.
-    dtheta = jax.jvp(lambda zz: tr.theta(problem.kinds, zz), (z,), (jnp.ones_like(z),))[1]
-    es, divs, Js = errors_and_jacobian(problem, KO, theta, fixed, data)
+    es, divs, Js = errors_and_jacobian(problem, KO, tr.theta(problem.kinds, z), fixed, data)
+    dtheta = tr.slope(problem.kinds, z)
     return es, divs, [J * dtheta[None, None, :] for J in Js]

@@ -144,9 +144,7 @@ class Stage(eqx.Module):
         R = noise_covariance(problem, es, self.floor)
         W = weighting(problem, R)
         J_theta = weighted_jacobian(Js, W)
-        # The transform is element-wise: its Jacobian is the diagonal dθ/dz.
-        dtheta = jax.jvp(lambda zz: tr.theta(problem.kinds, zz), (z,), (jnp.ones_like(z),))[1]
-        J_z = jnp.where(jnp.isfinite(J_theta), J_theta, 0.0) * dtheta[None, :]
+        J_z = jnp.where(jnp.isfinite(J_theta), J_theta, 0.0) * tr.slope(problem.kinds, z)[None, :]
         return es, divs, R, W, ml_cost(es, W, R), weighted(es, W), J_theta, J_z
 
     def init(self, z0, active, history):

@@ -127,6 +127,10 @@ class Transform(eqx.Module):
             )
         return jnp.stack(out) if out else jnp.zeros((0,))
 
+    def slope(self, kinds: tuple[int, ...], z):
+        """dθ/dz: the transform is element-wise, so its Jacobian is this diagonal."""
+        return jax.jvp(lambda zz: self.theta(kinds, zz), (z,), (jnp.ones_like(z),))[1]
+
 
 def make_transform(model: Model, free: Sequence[str], start: np.ndarray, extra_scale=(), extra_names=()):
     """The Transform and the solver's start z0 for start values ``start``.
