@@ -174,7 +174,7 @@ def _bounds(free, M, cov, B, removed):
     cov_c = np.full((nf, nf), np.nan)
     if keep.size:
         k = np.ix_(keep, keep)
-        cov_c[k] = np.asarray(sandwich(jnp.asarray(cov[k]), jnp.asarray(B[k])))
+        cov_c[k] = sandwich(np.asarray(cov[k]), np.asarray(B[k]))  # on the host: NumPy
     return np.asarray(cov), cov_c
 
 

@@ -187,7 +187,8 @@ def _setup(model, maneuvers, o: _Options, structure_key=None) -> tuple[Setup, li
     sched = resolve_schedule(model, o.schedule, maneuvers, int(o.max_iterations))
     data = prepare(model, maneuvers, o.divergence_factor)
 
-    free = tuple(n for n in names if model.parameters[n].free and n not in fixed)
+    parameters = model.parameters  # read once (a Module field read costs)
+    free = tuple(n for n in names if parameters[n].free and n not in fixed)
     fixed_names = tuple(n for n in names if n not in free)
     lay, data, used = layout(model, maneuvers, data, len(free), o.initial_states, o.output_biases,
                              o.state_biases, start, fixed)
@@ -211,10 +212,10 @@ def _setup(model, maneuvers, o: _Options, structure_key=None) -> tuple[Setup, li
         problem = dataclasses.replace(problem, jacobian="structured", sparsity=make_sparsity(problem, data))
     setup = Setup(
         problem=problem, schedule=sched, method=o.method,
-        settings=Settings(rtol=jnp.asarray(float(o.rtol)), cost_tol=jnp.asarray(1e-10)),
+        settings=Settings(rtol=np.float64(o.rtol), cost_tol=np.float64(1e-10)),
         maneuvers=maneuvers, start=dict(zip(free + lay.free, theta0.tolist())),
         maneuver_values=lay.values, z0=z0,
-        fixed_values=jnp.asarray([values[n] for n in fixed_names], dtype=jnp.float64), tr=tr,
+        fixed_values=np.asarray([values[n] for n in fixed_names], dtype=np.float64), tr=tr,
     )
     return setup, data
 
@@ -378,7 +379,8 @@ def batch_rounds(ms, model, o: _Options, batch_size=None, on_result=None, device
         jax.tree_util.tree_map(stack, *[setups[i].tr for i in pad]),
         [jax.tree_util.tree_map(stack, *[datas[i][0] for i in pad])],
     ))
-    st = Static(s0.problem, s0.method, s0.capacity, s0.settings, s0.schedule_data(), s0.fixed_values)
+    problem = dataclasses.replace(s0.problem, coupling_per_lane=True)
+    st = Static(problem, s0.method, s0.capacity, s0.settings, s0.schedule_data(), s0.fixed_values)
     if passes_per_round is None:  # one round: every member on a lane of its own, as a plain vmap
         lanes = lane_bucket(P, placement.n)
     elif batch_size is not None:

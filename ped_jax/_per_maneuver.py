@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping, Sequence
 
-import jax.numpy as jnp
 import numpy as np
 
 from ._maneuver import Maneuver, real_number
@@ -107,9 +106,11 @@ def layout(
                 st.append(value)
                 sc.append(scale)
         values[m.name] = vals
+        if not entries:  # nothing per maneuver: the data stand as they are
+            out.append(d)
+            continue
         out.append(dataclasses.replace(
-            d, x0=jnp.asarray(x0), x0_idx=jnp.asarray(x0_idx), out_bias=jnp.asarray(ob),
-            out_bias_idx=jnp.asarray(ob_idx), state_bias=jnp.asarray(sb), state_bias_idx=jnp.asarray(sb_idx),
+            d, x0=x0, x0_idx=x0_idx, out_bias=ob, out_bias_idx=ob_idx, state_bias=sb, state_bias_idx=sb_idx,
         ))
     lay = Layout(tuple(free), np.array(st, dtype=np.float64), np.array(sc, dtype=np.float64),
                  values, tuple(names))

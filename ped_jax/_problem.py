@@ -72,6 +72,9 @@ class Problem:
     sparsity: object = None
     """The structured Jacobian's static :class:`~ped_jax._structured.Sparsity`."""
     maneuver_free: tuple[str, ...] = dataclasses.field(default=(), compare=False, hash=False)
+    coupling_per_lane: bool = False
+    """The program is vmapped over lanes whose couplings differ (a batch): a ``lax.cond``
+    on KO would run both of its branches on every lane, so no branch is taken on it."""
 
     @property
     def n_free(self) -> int:
@@ -97,9 +100,9 @@ _FREE, _BOTH, _LOWER, _UPPER = 0, 1, 2, 3
 
 
 def transform_kinds(model: Model, free: Sequence[str]) -> tuple[int, ...]:
-    kinds = []
+    kinds, parameters = [], model.parameters
     for name in free:
-        lo, hi = model.parameters[name].bounds
+        lo, hi = parameters[name].bounds
         kinds.append(
             _FREE if (math.isinf(lo) and math.isinf(hi))
             else _BOTH if (math.isfinite(lo) and math.isfinite(hi))
@@ -141,8 +144,9 @@ def make_transform(model: Model, free: Sequence[str], start: np.ndarray, extra_s
     n_extra = len(extra_scale)
     kinds = transform_kinds(model, free) + (_FREE,) * n_extra
     free = tuple(free) + tuple(extra_names)
-    lo = np.array([model.parameters[n].bounds[0] if n in model.parameters else -np.inf for n in free])
-    hi = np.array([model.parameters[n].bounds[1] if n in model.parameters else np.inf for n in free])
+    parameters = model.parameters
+    lo = np.array([parameters[n].bounds[0] if n in parameters else -np.inf for n in free])
+    hi = np.array([parameters[n].bounds[1] if n in parameters else np.inf for n in free])
     scale = np.where(np.abs(start) > 0, np.abs(start), 1.0)
     if n_extra:
         scale[-n_extra:] = np.maximum(np.abs(start[-n_extra:]), np.asarray(extra_scale))
@@ -156,7 +160,7 @@ def make_transform(model: Model, free: Sequence[str], start: np.ndarray, extra_s
             else math.log(start[i] - lo[i]) if k == _LOWER
             else math.log(hi[i] - start[i])
         )
-    return Transform(jnp.asarray(lo), jnp.asarray(hi), jnp.asarray(scale)), jnp.asarray(z0)
+    return Transform(lo, hi, scale), z0
 
 
 def param_dict(problem: Problem, theta, fixed_values) -> dict:
@@ -184,12 +188,15 @@ def prepare(
     if not float(divergence_factor) > 0:
         raise ValueError(f"divergence_factor: must be > 0, got {divergence_factor}")
     out = []
+    # The model's fields read once: each read of a Module's field goes through its __getattribute__.
+    states, inputs, outputs, state_limits = model.states, model.inputs, model.outputs, model.state_limits
+    limits = np.array([state_limits.get(s, np.inf) for s in states])
     for m in maneuvers:
         if not isinstance(m, Maneuver):
             raise TypeError(f"maneuvers: expected Maneuver objects, got {type(m).__name__}")
-        checks = [("inputs", model.inputs, m.inputs)]
+        checks = [("inputs", inputs, m.inputs)]
         if need_outputs:
-            checks.append(("outputs", model.outputs, m.outputs))
+            checks.append(("outputs", outputs, m.outputs))
         for field, names, chans in checks:
             missing = [c for c in names if c not in chans]
             if missing:
@@ -197,17 +204,17 @@ def prepare(
                     f"maneuver {m.name!r}: missing {field} channels {missing} needed by model "
                     f"{model.name!r}; it has {list(chans)}"
                 )
-        unknown = [s for s in m.initial_state if s not in model.states]
+        unknown = [s for s in m.initial_state if s not in states]
         if unknown:
             raise ValueError(f"maneuver {m.name!r}: initial_state names unknown states {unknown}")
         meas = measured_channels(model, m)
         if need_outputs:
-            _check_channels(m, sorted(set(model.outputs) | set(meas.values())))
-        n, nx = m.n_samples, len(model.states)
+            _check_channels(m, sorted(set(outputs) | set(meas.values())))
+        n, nx = m.n_samples, len(states)
         Y = np.zeros((n, nx))
         runaway = np.full(nx, np.inf)
         x0 = np.zeros(nx)
-        for i, s in enumerate(model.states):
+        for i, s in enumerate(states):
             if s in meas:
                 y = m.outputs[meas[s]]
                 Y[:, i] = y
@@ -222,17 +229,17 @@ def prepare(
                     f"maneuver {m.name!r}: the initial value of state {s!r} is unknown: no measured "
                     f"channel {model.measurement_channel(s)!r} and no initial_state[{s!r}]"
                 )
-        limits = np.array([model.state_limits.get(s, np.inf) for s in model.states])
         # Overflow is relative to each state's own scale, so that data in any units work.
         overflow = OVERFLOW * np.maximum(1.0, np.maximum(np.abs(Y).max(axis=0), np.abs(x0)))
-        U = np.stack([m.inputs[c] for c in model.inputs], axis=1) if model.inputs else np.zeros((n, 0))
-        Z = np.stack([m.outputs.get(c, np.zeros(n)) for c in model.outputs], axis=1)
-        ny = len(model.outputs)
+        U = np.stack([m.inputs[c] for c in inputs], axis=1) if inputs else np.zeros((n, 0))
+        Z = np.stack([m.outputs.get(c, np.zeros(n)) for c in outputs], axis=1)
+        ny = len(outputs)
+        # Host (NumPy) arrays: jit takes them as it takes device arrays, and a batch of
+        # hundreds of maneuvers is set up without an eager device call per field.
         out.append(ManeuverData(
-            jnp.asarray(U), jnp.asarray(Z), jnp.asarray(Y), jnp.asarray(x0),
-            jnp.asarray(m.dt), jnp.asarray(m.time[0]), jnp.asarray(limits), jnp.asarray(runaway),
-            jnp.asarray(overflow), x0_idx=jnp.full(nx, -1), out_bias=jnp.zeros(ny), out_bias_idx=jnp.full(ny, -1),
-            state_bias=jnp.zeros(nx), state_bias_idx=jnp.full(nx, -1),
+            U, Z, Y, x0, np.float64(m.dt), np.float64(m.time[0]), limits, runaway, overflow,
+            x0_idx=np.full(nx, -1), out_bias=np.zeros(ny), out_bias_idx=np.full(ny, -1),
+            state_bias=np.zeros(nx), state_bias_idx=np.full(nx, -1),
         ))
     return out
 
@@ -284,14 +291,17 @@ def check_coupling(model: Model, maneuvers: Sequence[Maneuver], coupling: Coupli
 
 
 # -- simulation and residuals ------------------------------------------------------
-def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True, theta=None):
+def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True, theta=None,
+                  branch_on_coupling: bool = True):
     """States, model outputs and divergence of one maneuver.
 
     ``KO`` is the coupling as a (n_states, n_states) array, or None (coupled).
     For a model whose KO-as-data derivative costs more than its plain one, a
     coupled KO takes the plain equations (``lax.cond`` on the data, outside the scan).
     ``theta`` (the free-parameter vector) supplies the maneuver's free initial
-    states and biases, where it has any.
+    states and biases, where it has any.  Without ``branch_on_coupling`` the
+    KO-as-data equations serve every coupling (for lanes of a batch, see
+    :attr:`Problem.coupling_per_lane`).
     """
     x0, out_bias, state_bias = d.pick(jnp.zeros(0) if theta is None else theta)
 
@@ -303,7 +313,7 @@ def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True
 
     if KO is None:
         X, div = run(None)
-    elif model.cheap_coupling:
+    elif model.cheap_coupling or not branch_on_coupling:
         X, div = run(KO)
     else:  # coupled: the plain equations (their shared terms once), chosen by the data
         X, div = jax.lax.cond(jnp.all(KO > 0), lambda: run(None), lambda: run(KO))
@@ -325,7 +335,8 @@ def residuals(problem: Problem, KO, theta, fixed_values, data):
     p = param_dict(problem, theta, fixed_values)
     es, divs = [], []
     for d in data:
-        _, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta)
+        _, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta,
+                                     branch_on_coupling=not problem.coupling_per_lane)
         es.append(d.Z - Yhat)
         divs.append(div)
     return es, divs
@@ -368,8 +379,12 @@ def check_method(method: str) -> str:
     return method
 
 
-def weighted_jacobian(Js, W):
-    """The Jacobian of :func:`weighted` from each maneuver's de/dθ, shaped (N_m, ny, n)."""
+def weighted_jacobian(Js, W, diagonal: bool = False):
+    """The Jacobian of :func:`weighted` from each maneuver's de/dθ, shaped (N_m, ny, n);
+    ``diagonal``: W is diagonal (a diagonal R), so each output's rows are only scaled."""
+    if diagonal:
+        return jnp.concatenate([(J * jnp.diagonal(W[m])[None, :, None]).reshape(-1, J.shape[-1])
+                                for m, J in enumerate(Js)])
     return jnp.concatenate([
         jnp.einsum("jy,nyk->njk", W[m], J).reshape(-1, J.shape[-1]) for m, J in enumerate(Js)
     ])

@@ -184,7 +184,8 @@ def _maneuver(problem, KO, theta, fixed, d):
     decoupling (KO = I: compressed columns, A diagonal) or any other KO.
     """
     p = param_dict(problem, theta, fixed)
-    X, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta)
+    X, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta,
+                                 branch_on_coupling=not problem.coupling_per_lane)
     n = theta.shape[0]
     colours, nc = problem.sparsity.colouring()
     seeds = np.zeros((n, max(nc, 1)))
@@ -199,7 +200,10 @@ def _maneuver(problem, KO, theta, fixed, d):
     def general():
         return _sensitivities(problem, KO, theta, fixed, d, X, div, jnp.eye(n), diagonal=False)
 
-    S = jax.lax.cond(jnp.all(KO == jnp.eye(KO.shape[0])), decoupled, general)
+    if problem.coupling_per_lane:  # under vmap the cond would run both branches
+        S = general()
+    else:
+        S = jax.lax.cond(jnp.all(KO == jnp.eye(KO.shape[0])), decoupled, general)
     dY = _output_jacobian(problem, theta, fixed, d, X, S)
     return d.Z - Yhat, div, -dY
 
