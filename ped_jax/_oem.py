@@ -120,6 +120,21 @@ def mean_det(es, R):
     return jnp.exp(sum(e.shape[0] * log_det(R[m]) for m, e in enumerate(es)) / N)
 
 
+def _compressed(r, J):
+    """The Gauss-Newton problem min ‖r + J dz‖ in n + 1 rows instead of N: [b; ρ] + [L; 0] dz
+    with LᵀL = JᵀJ, Lᵀb = Jᵀr and ‖b‖² + ρ² = ‖r‖², so that every quantity the solver
+    forms (its step, cost, gradient) is the same, on arrays of the parameters' size.
+    L = S^½Vᵀ from the SVD JᵀJ = V S Vᵀ; b is 0 along null directions (they take no step)."""
+    n = J.shape[1]
+    g = J.T @ r
+    _, s, Vt = jnp.linalg.svd(J.T @ J)
+    root = jnp.sqrt(s)
+    keep = s > s[0] * n * jnp.finfo(s.dtype).eps
+    b = jnp.where(keep, (Vt @ g) / jnp.where(keep, root, 1.0), 0.0)
+    rho = jnp.sqrt(jnp.maximum(r @ r - b @ b, 0.0))
+    return jnp.concatenate([b, rho[None]]), jnp.concatenate([root[:, None] * Vt, jnp.zeros((1, n))])
+
+
 def _affine(z, args):
     """The weighted residuals as the solver sees them: r + J (z - z_k)."""
     r, J, z_k = args
@@ -144,14 +159,15 @@ class Stage(eqx.Module):
         es, divs, Js = errors_and_jacobian(problem, KO, tr.theta(problem.kinds, z), self.fixed, self.data)
         R = noise_covariance(problem, es, self.floor)
         W = weighting(problem, R)
-        J_theta = weighted_jacobian(Js, W)
+        J_theta = weighted_jacobian(Js, W, diagonal=problem.covariance == "diagonal")
         J_z = jnp.where(jnp.isfinite(J_theta), J_theta, 0.0) * tr.slope(problem.kinds, z)[None, :]
         return es, divs, R, W, ml_cost(es, W, R), weighted(es, W), J_theta, J_z
 
     def _solver(self, z0):
         """The optimistix solver, its state's arrays at z0 and the static rest."""
         solver = make_solver(self.solver_name)
-        n_res = sum(d.Z.size for d in self.data)
+        # Gauss-Newton sees the compressed problem (see _compressed); LM all the residuals.
+        n_res = z0.shape[0] + 1 if self.solver_name == "gauss-newton" else sum(d.Z.size for d in self.data)
         args = (jnp.zeros(n_res), jnp.zeros((n_res, z0.shape[0])), z0)
         state0 = solver.init(_affine, z0, args, _OPTIONS, jax.ShapeDtypeStruct((n_res,), z0.dtype), None, _TAGS)
         dyn, static = eqx.partition(state0, eqx.is_array)
@@ -199,7 +215,11 @@ class Stage(eqx.Module):
         # residual re-weighted under this R, so that LM compares costs under one R; its
         # Jacobian read by LM only, whose descent state holds the same one (GN: zeros).
         jac = dyn0.f_info.jac if is_gn else c_solver.descent_state.f_info.jac
-        f_info = eqx.tree_at(lambda f: (f.residual, f.jac), dyn0.f_info, (weighted(c.e_acc, W), jac))
+        r_acc = weighted(c.e_acc, W)
+        if is_gn:  # its cost only counts (the compressed rows keep the norm)
+            r_acc = jnp.zeros(J.shape[1] + 1).at[-1].set(jnp.linalg.norm(r_acc))
+            r, J = _compressed(r, J)
+        f_info = eqx.tree_at(lambda f: (f.residual, f.jac), dyn0.f_info, (r_acc, jac))
         c_solver = eqx.tree_at(lambda s_: s_.f_info, c_solver, f_info, is_leaf=lambda x: x is None)
         div_m = jnp.stack([d.diverged for d in divs])
         diverged = jnp.any(div_m)
