@@ -26,7 +26,7 @@ from jax.sharding import NamedSharding, PartitionSpec
 
 from ._solve import TRACES, Progress, advance, begin, finish, make_stage
 
-PASSES_PER_ROUND = 3
+PASSES_PER_ROUND = 2
 SHRINK = 2  # gather the lanes into a bucket this many times smaller once it fits
 MIN_LANES = 4
 MIN_GATHERED = 16  # ... but not below this: each bucket is a program to compile
