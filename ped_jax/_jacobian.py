@@ -14,13 +14,14 @@ from ._problem import Problem, Transform, residuals
 from ._structured import structured_errors_and_jacobian
 
 
-def errors_and_jacobian(problem: Problem, KO, theta, fixed, data):
-    """Output errors per maneuver, their divergences, and de/dθ, (N_m, ny, n_free) each."""
+def errors_and_jacobian(problem: Problem, KO, theta, fixed, data, plain=None):
+    """Output errors per maneuver, their divergences, and de/dθ, (N_m, ny, n_free) each
+    (``plain``: a batch's flag, see :func:`ped_jax._problem.simulate_data`)."""
     if problem.jacobian == "structured":
-        return structured_errors_and_jacobian(problem, KO, theta, fixed, data)
+        return structured_errors_and_jacobian(problem, KO, theta, fixed, data, plain)
 
     def f(th):
-        es, divs = residuals(problem, KO, th, fixed, data)
+        es, divs = residuals(problem, KO, th, fixed, data, plain)
         return es, (es, divs)
 
     Js, (es, divs) = jax.jacfwd(f, has_aux=True)(theta)

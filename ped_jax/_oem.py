@@ -151,12 +151,15 @@ class Stage(eqx.Module):
     fixed: Float[Array, " m"]
     data: list
     floor: Float[Array, " ny"]
+    plain: Bool[Array, ""] | None = None
+    """In a batch: every lane is coupled, so the plain equations serve (see simulate_data)."""
 
     def evaluate(self, KO, z):
         """At z, by one simulation: output errors, divergences, R, W, the cost, the weighted
         residuals r, and their Jacobians in θ and in z."""
         problem, tr = self.problem, self.tr
-        es, divs, Js = errors_and_jacobian(problem, KO, tr.theta(problem.kinds, z), self.fixed, self.data)
+        es, divs, Js = errors_and_jacobian(problem, KO, tr.theta(problem.kinds, z), self.fixed, self.data,
+                                           self.plain)
         R = noise_covariance(problem, es, self.floor)
         W = weighting(problem, R)
         J_theta = weighted_jacobian(Js, W, diagonal=problem.covariance == "diagonal")

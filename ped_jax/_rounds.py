@@ -54,11 +54,21 @@ class Static(eqx.Module):
     fixed: jax.Array
 
 
-def _lane(st: Static, pool: Pool, m):
+def _lane(st: Static, pool: Pool, m, plain=None):
     """Member m's OEM stage and start, gathered from the pool."""
     take = lambda a: a[m]  # noqa: E731
     tr, data = jax.tree_util.tree_map(take, pool.tr), jax.tree_util.tree_map(take, pool.data)
-    return make_stage(st.problem, st.method, st.settings, tr, st.fixed, data), pool.z0[m]
+    return make_stage(st.problem, st.method, st.settings, tr, st.fixed, data, plain), pool.z0[m]
+
+
+def _coupled_round(schedule, member, fresh, lanes: Progress):
+    """Whether every lane with a member is coupled for the whole round: in a coupled stage
+    with only coupled ones after it (a fresh lane from stage 0).  One flag for all lanes,
+    so that the lanes take the plain equations by a real branch, not a select of both."""
+    coupled = jnp.all(schedule.KO > 0, axis=(1, 2))  # the padding stages are coupled
+    from_here = jnp.flip(jnp.cumprod(jnp.flip(coupled))) > 0
+    s = jnp.where(fresh, 0, lanes.s)
+    return jnp.all(jnp.where(member >= 0, from_here[s], True))
 
 
 @eqx.filter_jit
@@ -78,9 +88,10 @@ def _begin(st: Static, pool: Pool, member) -> Progress:
 def _advance(st: Static, pool: Pool, member, fresh, lanes: Progress, budget) -> Progress:
     """Start the fresh lanes' members, then up to ``budget`` passes on every unfinished lane."""
     TRACES["solve_batch"] += 1
+    plain = _coupled_round(st.schedule, member, fresh, lanes)
 
     def one(m, new, p):
-        stage, z0 = _lane(st, pool, jnp.maximum(m, 0))
+        stage, z0 = _lane(st, pool, jnp.maximum(m, 0), plain)
         p = jax.lax.cond(new, lambda: begin(stage, st.capacity, st.schedule, z0), lambda: p)
         p = eqx.tree_at(lambda q: q.finished, p, p.finished | (m < 0))
         return advance(stage, st.schedule, p, budget)

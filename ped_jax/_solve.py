@@ -78,8 +78,8 @@ def noise_floor(data):
     return (1e-9 * jnp.sqrt(jnp.mean(Z * Z, axis=0)) + 1e-150) ** 2
 
 
-def make_stage(problem: Problem, method: str, settings: Settings, tr: Transform, fixed, data) -> Stage:
-    return Stage(problem, method, settings, tr, fixed, data, noise_floor(data))
+def make_stage(problem: Problem, method: str, settings: Settings, tr: Transform, fixed, data, plain=None) -> Stage:
+    return Stage(problem, method, settings, tr, fixed, data, noise_floor(data), plain)
 
 
 def begin(stage: Stage, capacity: int, schedule: ScheduleData, z0) -> Progress:

@@ -32,7 +32,7 @@ import numpy as np
 
 from ._dependency import state_dependencies
 from ._integrate import integrator_step
-from ._problem import ManeuverData, Problem, param_dict, simulate_data
+from ._problem import ManeuverData, Problem, lanes_plain, param_dict, simulate_data
 
 JACOBIANS = ("dense", "structured")
 
@@ -177,7 +177,7 @@ def _output_jacobian(problem, theta, fixed, d, X, S):
     return jnp.where(jnp.isfinite(Yraw)[:, :, None], dY, 0.0)
 
 
-def _maneuver(problem, KO, theta, fixed, d):
+def _maneuver(problem, KO, theta, fixed, d, plain=None):
     """Output errors, divergence and de/dθ of one maneuver.
 
     The simulation runs once; the sensitivities take one of two branches: complete
@@ -185,7 +185,7 @@ def _maneuver(problem, KO, theta, fixed, d):
     """
     p = param_dict(problem, theta, fixed)
     X, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta,
-                                 branch_on_coupling=not problem.coupling_per_lane)
+                                 plain=lanes_plain(problem, plain))
     n = theta.shape[0]
     colours, nc = problem.sparsity.colouring()
     seeds = np.zeros((n, max(nc, 1)))
@@ -208,10 +208,10 @@ def _maneuver(problem, KO, theta, fixed, d):
     return d.Z - Yhat, div, -dY
 
 
-def structured_errors_and_jacobian(problem: Problem, KO, theta, fixed, data):
+def structured_errors_and_jacobian(problem: Problem, KO, theta, fixed, data, plain=None):
     """Output errors, divergences and de/dθ per maneuver, by the forward sensitivity equations."""
     if problem.sparsity is None:
         raise ValueError("jacobian: 'structured' needs the problem's sparsity (set up by estimate)")
-    out = [_maneuver(problem, KO, theta, fixed, d) for d in data]
+    out = [_maneuver(problem, KO, theta, fixed, d, plain) for d in data]
     es, divs, Js = (list(x) for x in zip(*out))
     return es, divs, Js

@@ -65,6 +65,33 @@ def with_noise(maneuver: pj.Maneuver, std: dict, seed: int) -> pj.Maneuver:
     return maneuver.with_outputs(noisy, name=f"{maneuver.name} seed {seed}")
 
 
+# -- the same short period as a general Model, with a nonlinear pitching moment ------
+NONLINEAR_TRUTH = {**STABLE_TRUTH, "Ma3": -20.0}
+
+
+def _short_period(x, u, p):
+    import jax.numpy as jnp
+
+    a, q = x[0], x[1]
+    return jnp.stack([p["Za"] * a + q + p["Zde"] * u[0],
+                      p["Ma"] * jnp.sin(a) + p["Ma3"] * a ** 3 + p["Mq"] * q + p["Mde"] * u[0]])
+
+
+def nonlinear_model() -> pj.Model:
+    """A ``Model`` (its coupling is not cheap: the rows of f are evaluated per coupling)."""
+    return pj.Model(("alpha", "q"), ("de",), ("alpha", "q"), _short_period, lambda x, u, p: x,
+                    dict(NONLINEAR_TRUTH), name="nonlinear short period")
+
+
+def nonlinear_maneuver(n=300, dt=0.02, amplitude=0.05, name="nonlinear") -> pj.Maneuver:
+    """Noise-free data from the nonlinear model's own simulation, a 3211 elevator input."""
+    t = np.arange(n) * dt
+    de = multistep_3211(t, t_start=0.5, unit=0.5, amplitude=amplitude)
+    blank = pj.Maneuver(t, {"de": de}, {}, initial_state={"alpha": 0.0, "q": 0.0}, name=name)
+    sim = pj.simulate(nonlinear_model(), blank)
+    return pj.Maneuver(t, {"de": de}, {"alpha": sim.state("alpha"), "q": sim.state("q")}, name=name)
+
+
 # -- an unstable fighter at the paper's scale (the package's built-in example) ------
 UNSTABLE_TRUTH = examples.UNSTABLE_TRUTH
 unstable_model = examples.unstable_linear_model

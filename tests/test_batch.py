@@ -11,7 +11,8 @@ import pytest
 import ped_jax as pj
 from ped_jax._seam import estimate_batch_rounds, trace_counts
 
-from helpers import STABLE_TRUTH, offsets, stable_maneuver, stable_model, with_noise
+from helpers import (NONLINEAR_TRUTH, STABLE_TRUTH, nonlinear_maneuver, nonlinear_model, offsets,
+                     stable_maneuver, stable_model, with_noise)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -47,6 +48,27 @@ def test_rounds_equal_single_estimates(spread, method):
             assert b.std[k] == pytest.approx(one.std[k], rel=1e-9)
         for k in one.free:
             np.testing.assert_allclose(b.history.params[k], one.history.params[k], rtol=1e-12)
+        np.testing.assert_allclose(b.history.cost, one.history.cost, rtol=1e-12)
+
+
+def test_nonlinear_rounds_equal_single_estimates():
+    """A Model whose coupled equations differ in form from its decoupled ones: the lanes take
+    the plain (coupled) equations only in rounds where every lane is coupled.  With 4 lanes
+    for 12 members, fresh members join in stage 0 beside coupled ones."""
+    man = nonlinear_maneuver()
+    ms = [with_noise(man, {"alpha": 10 ** (-4 + 2 * k / 11), "q": 2 * 10 ** (-4 + 2 * k / 11)}, k)
+          for k in range(12)]
+    start = offsets(NONLINEAR_TRUTH, {k: 30.0 for k in NONLINEAR_TRUTH})
+    batch, st = estimate_batch_rounds(nonlinear_model(), ms, start=start, batch_size=4)
+    assert st["rounds"] > 3 and st["lane_buckets"][0] == 4
+    for i in (0, 5, 11):
+        one = pj.estimate(nonlinear_model(), ms[i], start=start)
+        b = batch[i]
+        assert one.coupling == "coupled" and one.stages[0].coupling == "decoupled"
+        assert (b.status, b.iterations, b.coupling) == (one.status, one.iterations, one.coupling)
+        for k in one.free:
+            np.testing.assert_allclose(b.history.params[k], one.history.params[k], rtol=1e-12)
+            assert b.std[k] == pytest.approx(one.std[k], rel=1e-9)
         np.testing.assert_allclose(b.history.cost, one.history.cost, rtol=1e-12)
 
 
