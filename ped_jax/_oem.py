@@ -6,7 +6,8 @@ those residuals, and lets the optimistix solver (Gauss-Newton or
 Levenberg-Marquardt) take its step on the residuals weighted by R^-1/2.  The
 solver sees the weighted residuals as the affine function r + J (z - z_k): exact
 at z_k, the only point where a step evaluates it, so optimistix does the solving
-without simulating the model a second time.
+without simulating the model a second time.  Gauss-Newton gets that problem
+compressed to n + 1 rows with the same normal equations (:func:`_compressed`).
 
 The coupling KO, the iteration counts and the tolerances are data: one compiled
 stage serves every coupling and every schedule of a problem.

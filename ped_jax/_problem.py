@@ -72,10 +72,6 @@ class Problem:
     sparsity: object = None
     """The structured Jacobian's static :class:`~ped_jax._structured.Sparsity`."""
     maneuver_free: tuple[str, ...] = dataclasses.field(default=(), compare=False, hash=False)
-    coupling_per_lane: bool = False
-    """The program is vmapped over lanes whose couplings differ (a batch): a ``lax.cond``
-    on each lane's KO would run both of its branches on every lane, so the plain
-    (coupled) equations are taken only on a flag that holds for all lanes at once."""
 
     @property
     def n_free(self) -> int:
@@ -299,9 +295,9 @@ def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True
     For a model whose KO-as-data derivative costs more than its plain one, a
     coupled KO takes the plain equations (``lax.cond`` on the data, outside the scan).
     ``theta`` (the free-parameter vector) supplies the maneuver's free initial
-    states and biases, where it has any.  ``plain`` overrides the choice: False takes the
-    KO-as-data equations whatever KO is, a boolean array the plain ones where it is set
-    (lanes of a batch, see :attr:`Problem.coupling_per_lane`).
+    states and biases, where it has any.  ``plain`` (a batch's lanes) chooses instead of KO:
+    under vmap a cond on each lane's own KO would run both branches on every lane, so the
+    batch passes one flag that holds for all its lanes (:func:`ped_jax._rounds._coupled_round`).
     """
     x0, out_bias, state_bias = d.pick(jnp.zeros(0) if theta is None else theta)
 
@@ -313,7 +309,7 @@ def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True
 
     if KO is None:
         X, div = run(None)
-    elif model.cheap_coupling or plain is False:
+    elif model.cheap_coupling:
         X, div = run(KO)
     else:  # coupled: the plain equations (their shared terms once), chosen by the data
         X, div = jax.lax.cond(jnp.all(KO > 0) if plain is None else plain, lambda: run(None), lambda: run(KO))
@@ -330,19 +326,13 @@ def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True
     return X, jnp.where(jnp.isfinite(Yhat), Yhat, 0.0), div
 
 
-def lanes_plain(problem: Problem, plain=None):
-    """What :func:`simulate_data` is told: the batch's flag, or never plain in a batch without one."""
-    return plain if plain is not None else (False if problem.coupling_per_lane else None)
-
-
 def residuals(problem: Problem, KO, theta, fixed_values, data, plain=None):
     """Output errors e = z - y_hat per maneuver, and their divergences (``plain``: see
     :func:`simulate_data`)."""
     p = param_dict(problem, theta, fixed_values)
     es, divs = [], []
     for d in data:
-        _, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta,
-                                     plain=lanes_plain(problem, plain))
+        _, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta, plain=plain)
         es.append(d.Z - Yhat)
         divs.append(div)
     return es, divs

@@ -32,7 +32,7 @@ import numpy as np
 
 from ._dependency import state_dependencies
 from ._integrate import integrator_step
-from ._problem import ManeuverData, Problem, lanes_plain, param_dict, simulate_data
+from ._problem import ManeuverData, Problem, param_dict, simulate_data
 
 JACOBIANS = ("dense", "structured")
 
@@ -184,8 +184,7 @@ def _maneuver(problem, KO, theta, fixed, d, plain=None):
     decoupling (KO = I: compressed columns, A diagonal) or any other KO.
     """
     p = param_dict(problem, theta, fixed)
-    X, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta,
-                                 plain=lanes_plain(problem, plain))
+    X, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta, plain=plain)
     n = theta.shape[0]
     colours, nc = problem.sparsity.colouring()
     seeds = np.zeros((n, max(nc, 1)))
@@ -200,7 +199,7 @@ def _maneuver(problem, KO, theta, fixed, d, plain=None):
     def general():
         return _sensitivities(problem, KO, theta, fixed, d, X, div, jnp.eye(n), diagonal=False)
 
-    if problem.coupling_per_lane:  # under vmap the cond would run both branches
+    if plain is not None:  # a batch's lanes: a cond on each lane's KO would run both branches
         S = general()
     else:
         S = jax.lax.cond(jnp.all(KO == jnp.eye(KO.shape[0])), decoupled, general)
