@@ -140,33 +140,38 @@ def integrate(
     if method not in METHODS:
         raise ValueError(f"integrator: {method!r} is not one of {METHODS}")
 
+    U, Y = jnp.asarray(U), jnp.asarray(Y)
+
+    def violations(x_new, ks, y1):
+        nonfinite = ~jnp.all(jnp.isfinite(jnp.stack(ks))) | ~jnp.all(jnp.isfinite(x_new))
+        over = jnp.abs(x_new) > overflow
+        return nonfinite, over, jnp.abs(x_new) / limits, jnp.abs(x_new - y1) / runaway
+
+    # The scan carries only whether and where: the state and cause of the first
+    # violation follow from re-taking that one step after the scan.
     def body(carry, xs):
-        x, div, frozen = carry
+        x, diverged, sample, frozen = carry
         k, u0, u1, y0, y1 = xs
         x_new, ks = integrator_step(method, f, x, h, u0, u1, y0, y1, slopes=True)
-        bad_k = jnp.stack([~jnp.isfinite(ki) for ki in ks])  # (stages, nx)
-        nonfinite = jnp.any(bad_k) | ~jnp.all(jnp.isfinite(x_new))
-        over = jnp.abs(x_new) > overflow
+        nonfinite, over, past, away = violations(x_new, ks, y1)
         hard = nonfinite | jnp.any(over)
-        past = jnp.abs(x_new) / limits
-        away = jnp.abs(x_new - y1) / runaway
-        ratio = jnp.where(over | ~jnp.isfinite(x_new), jnp.inf, jnp.maximum(past, away))
-        bad = hard | jnp.any(ratio > 1.0)
-        culprit = jnp.argmax(bad_k[jnp.argmax(jnp.any(bad_k, axis=1))])
-        state = jnp.where(jnp.any(bad_k), culprit, jnp.argmax(ratio))
-        cause = jnp.select([nonfinite, jnp.any(over), past[state] > 1.0], [NONFINITE, OVERFLOWED, LIMIT], RUNAWAY)
-        first = bad & ~div.diverged
-        div = Divergence(
-            diverged=div.diverged | bad,
-            sample=jnp.where(first, k + 1, div.sample),
-            state=jnp.where(first, state, div.state),
-            cause=jnp.where(first, cause, div.cause),
-        )
+        bad = hard | jnp.any(past > 1.0) | jnp.any(away > 1.0)
+        sample = jnp.where(bad & ~diverged, k + 1, sample)
         frozen = frozen | hard | (bad & freeze)
         x_out = jnp.where(frozen, x, x_new)
-        return (x_out, div, frozen), x_out
+        return (x_out, diverged | bad, sample, frozen), x_out
 
-    div0 = Divergence(jnp.array(False), jnp.array(0), jnp.array(-1), jnp.array(0))
+    init = (x0, jnp.array(False), jnp.array(0), jnp.array(False))
     xs = (jnp.arange(U.shape[0] - 1), U[:-1], U[1:], Y[:-1], Y[1:])
-    (_, div, _), X = jax.lax.scan(body, (x0, div0, jnp.array(False)), xs)
-    return jnp.concatenate([x0[None], X]), div
+    (_, diverged, sample, _), X = jax.lax.scan(body, init, xs)
+    X = jnp.concatenate([x0[None], X])
+    k = jnp.maximum(sample - 1, 0)  # the first violation's step starts where nothing was frozen yet
+    x_new, ks = integrator_step(method, f, X[k], h, U[k], U[k + 1], Y[k], Y[k + 1], slopes=True)
+    nonfinite, over, past, away = violations(x_new, ks, Y[k + 1])
+    bad_k = jnp.stack([~jnp.isfinite(ki) for ki in ks])  # (stages, nx)
+    ratio = jnp.where(over | ~jnp.isfinite(x_new), jnp.inf, jnp.maximum(past, away))
+    culprit = jnp.argmax(bad_k[jnp.argmax(jnp.any(bad_k, axis=1))])
+    state = jnp.where(jnp.any(bad_k), culprit, jnp.argmax(ratio))
+    cause = jnp.select([nonfinite, jnp.any(over), past[state] > 1.0], [NONFINITE, OVERFLOWED, LIMIT], RUNAWAY)
+    div = Divergence(diverged, sample, jnp.where(diverged, state, -1), jnp.where(diverged, cause, 0))
+    return X, div
