@@ -16,6 +16,9 @@ Reported: per-maneuver cost against one alone (target >= 4x cheaper for 256), an
 passes the batch spent against the sum of the members' own passes (target <= 1.3x).
 ``--devices K`` repeats the rounds in a subprocess with K CPU devices
 (``XLA_FLAGS=--xla_force_host_platform_device_count=K``): the lanes sharded over them.
+``--processes K`` repeats them in K JAX processes on this host (``jax.distributed`` over
+localhost, one CPU device each), with one alone and the batch in process 0 alone
+(the others waiting) interleaved beside them.
 
     python benchmarks/batch_rounds.py                 # full run (several minutes)
     python benchmarks/batch_rounds.py --quick         # smoke run: 16 maneuvers, the fighter
@@ -33,6 +36,7 @@ import sys
 import time
 
 import _common as C  # noqa: I001  (puts the repository on sys.path)
+import jax
 import numpy as np
 
 import models as BM
@@ -61,21 +65,38 @@ def measure(name: str, M: int, repeats: int, n_one: int, devices: bool = False) 
     model, ms, kw = case(name, M)
     out = {}
     timer = C.Interleaved()
-    if not devices:
+    one_times: list[float] = []
+    single_times: list[float] = []  # process 0's batch on its own device, beside the processes' rounds
+    if jax.process_count() > 1:  # one alone on process 0 while the others wait, interleaved with the rounds
+        from jax.experimental import multihost_utils
+
+        def on_process_0(key, fn, times):
+            def run():
+                if jax.process_index() == 0:
+                    t = time.perf_counter()
+                    out[key] = fn()
+                    times.append(time.perf_counter() - t)
+                multihost_utils.sync_global_devices(key)
+            return run
+
+        timer.add("one", on_process_0("one", lambda: [pj.estimate(model, m, **kw) for m in ms[:n_one]], one_times))
+        timer.add("single", on_process_0("single", lambda: estimate_batch_rounds(
+            model, ms, **kw, devices=jax.local_devices()[:1]), single_times))
+    elif not devices:
         timer.add("one", lambda: [pj.estimate(model, m, **kw) for m in ms[:n_one]])
         timer.add("vmap", lambda: out.__setitem__("vmap", estimate_batch_rounds(model, ms, passes_per_round=None,
                                                                                  **kw)))
-    devs = {"devices": __import__("jax").devices()} if devices else {}  # every forced device
+    devs = {"devices": jax.devices()} if devices else {}  # every forced device, or every process's
     timer.add("rounds", lambda: out.__setitem__("rounds", estimate_batch_rounds(model, ms, **kw, **devs)))
     timer.run(repeats)
-    row = {"M": M, "devices": len(__import__("jax").devices())}
-    one = timer.median("one") / n_one if not devices else None
+    row = {"M": M, "devices": len(jax.devices())}
+    one = (float(np.median(one_times[1:])) / n_one if one_times else None) if devices else timer.median("one") / n_one
     row["one_s"] = one
-    for key in ("vmap", "rounds"):
+    for key in ("vmap", "single", "rounds"):
         if key not in out:
             continue
         results, stats = out[key]
-        total = timer.median(key)
+        total = float(np.median(single_times[1:])) if key == "single" else timer.median(key)
         its = [r.iterations for r in results]
         row[key] = {"total_s": total, "per_maneuver_s": total / M, "compile_s": timer.compile_time(key),
                     "gain_over_one": C.ratio(one, total / M) if one else None,
@@ -101,14 +122,40 @@ def _subprocess(name, M, repeats, k, quick):
     return json.loads(r.stdout.split("ROW", 1)[1])
 
 
+def _processes(name, M, repeats, k):
+    """The rounds in k JAX processes on this host (``jax.distributed``, one CPU device each): the
+    lanes sharded over them.  Returns process 0's row."""
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    env = {key: v for key, v in os.environ.items() if key != "XLA_FLAGS"} | {"JAX_PLATFORMS": "cpu"}
+    code = ("import sys, json, jax; p = int(sys.argv[1]); "
+            "jax.config.update('jax_cpu_collectives_implementation', 'gloo'); "
+            f"jax.distributed.initialize(coordinator_address='127.0.0.1:{port}', num_processes={k}, "
+            "process_id=p, initialization_timeout=120); "
+            f"sys.path.insert(0, {str(C.HERE)!r}); import batch_rounds as B; "
+            f"row = B.measure({name!r}, {M}, {repeats}, 16, devices=True); "
+            "print('ROW', json.dumps(row)) if p == 0 else None")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(p)], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for p in range(k)]
+    outs = [p.communicate(timeout=3000) for p in procs]
+    if any(p.returncode != 0 for p in procs):
+        raise RuntimeError("\n".join(err[-2000:] for _, err in outs))
+    row = json.loads(outs[0][0].split("ROW", 1)[1])
+    single = {**row, "processes": 1, "devices": 1, "rounds": row.pop("single"), "beside": k}
+    return [single, {**row, "processes": k}]
+
+
 def table(report) -> str:
-    head = ["case", "M", "devices", "one alone [ms]", "vmap: per maneuver [ms]", "rounds: per maneuver [ms]",
+    head = ["case", "M", "processes", "devices", "one alone [ms]", "vmap: per maneuver [ms]", "rounds: per maneuver [ms]",
             "gain vmap", "gain rounds", "lane/member passes vmap", "lane/member passes rounds", "lane buckets"]
     rows = []
     for name, c in report["cases"].items():
         for r in c["rows"]:
             v, d = r.get("vmap"), r["rounds"]
-            rows.append([name, r["M"], r["devices"], C.ms(r["one_s"]) if r["one_s"] else "—",
+            rows.append([name, r["M"], r.get("processes", 1), r["devices"], C.ms(r["one_s"]) if r["one_s"] else "—",
                          C.ms(v["per_maneuver_s"]) if v else "—", C.ms(d["per_maneuver_s"]),
                          C.rfmt(v["gain_over_one"]) if v else "—", C.rfmt(d["gain_over_one"]),
                          C.rfmt(v["lane_passes_over_member_passes"]) if v else "—",
@@ -124,6 +171,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--devices", type=int, default=0, help="also run the rounds on this many forced CPU devices "
                     "(0: not; on CPU they share the cores, see ped_jax._rounds.default_devices)")
+    ap.add_argument("--processes", type=int, default=0, help="also run the rounds in this many JAX processes on "
+                    "this host (jax.distributed, one CPU device each; 0: not)")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     cases = ["fighter"] if a.quick else a.cases.split(",")
@@ -134,11 +183,15 @@ def main(argv=None) -> dict:
     t0 = time.perf_counter()
     for name in cases:
         rows = [measure(name, M, repeats, n_one)]
+        extra = []
         if a.devices > 1 and not a.quick:
-            rows.append(_subprocess(name, M, repeats, a.devices, a.quick))
-            rows[-1]["one_s"] = rows[0]["one_s"]
-            d = rows[-1]["rounds"]
-            d["gain_over_one"] = C.ratio(rows[0]["one_s"], d["per_maneuver_s"])
+            extra.append(_subprocess(name, M, repeats, a.devices, a.quick))
+        if a.processes > 1 and not a.quick:
+            extra += _processes(name, M, repeats, a.processes)
+        for row in extra:  # one alone as measured beside these rounds, else in this process
+            row["one_s"] = row["one_s"] or rows[0]["one_s"]
+            row["rounds"]["gain_over_one"] = C.ratio(rows[0]["one_s"], row["rounds"]["per_maneuver_s"])
+            rows.append(row)
         report["cases"][name] = {"rows": rows}
         print(f"  {name}: done", flush=True)
     report["wall_s"] = time.perf_counter() - t0

@@ -54,6 +54,8 @@ class Static(eqx.Module):
     fixed: jax.Array
 
 
+
+
 def _lane(st: Static, pool: Pool, m, plain=None):
     """Member m's OEM stage and start, gathered from the pool."""
     take = lambda a: a[m]  # noqa: E731
@@ -112,8 +114,16 @@ def _finish(st: Static, pool: Pool, member, sub: Progress):
 
 
 @eqx.filter_jit
-def _gather(lanes: Progress, slots) -> Progress:
-    return jax.tree_util.tree_map(lambda a: a[slots], lanes)
+def _gather(lanes: Progress, slots, mesh=None) -> Progress:
+    """The lanes ``slots``; with a mesh, ``slots`` are each device's own (local) lane indices, and
+    each device gathers from its own lanes: no lane's estimation moves between devices (or hosts)."""
+    def take(lanes, slots):
+        return jax.tree_util.tree_map(lambda a: a[slots], lanes)
+
+    if mesh is None:
+        return take(lanes, slots)
+    lanes_spec = PartitionSpec("lanes")
+    return jax.shard_map(take, mesh=mesh, in_specs=(lanes_spec, lanes_spec), out_specs=lanes_spec)(lanes, slots)
 
 
 # -- placement -------------------------------------------------------------------------
@@ -148,12 +158,34 @@ class Placement:
     def replicated(self, tree):
         return self._put(tree, PartitionSpec())
 
-    def host(self, a) -> np.ndarray:
-        if isinstance(a, jax.Array) and not a.is_fully_addressable:  # lanes on other processes too
-            from jax.experimental import multihost_utils
+    def host(self, tree):
+        """The arrays of ``tree`` (split along the lanes) as NumPy, whole.  Lanes on other
+        processes come in one collective for the whole tree: its leaves packed into bytes."""
+        leaves, treedef = jax.tree_util.tree_flatten(tree)
+        if all(not isinstance(a, jax.Array) or a.is_fully_addressable for a in leaves):
+            return jax.tree_util.tree_unflatten(treedef, [np.asarray(a) for a in leaves])
+        from jax.experimental import multihost_utils
 
-            return np.asarray(multihost_utils.process_allgather(a, tiled=True))
-        return np.asarray(a)
+        packed = np.asarray(multihost_utils.process_allgather(_packed(leaves), tiled=True))
+        out, at = [], 0
+        for a in leaves:
+            size = int(np.prod(a.shape[1:], dtype=int)) * a.dtype.itemsize
+            piece = np.ascontiguousarray(packed[:, at:at + size])
+            out.append(piece.view(a.dtype).reshape(a.shape))
+            at += size
+        return jax.tree_util.tree_unflatten(treedef, out)
+
+
+@jax.jit
+def _packed(leaves):
+    """Every leaf's bytes, lane by lane: (lanes, total bytes) uint8."""
+    def as_bytes(a):
+        a = a.reshape(a.shape[0], -1)
+        if a.dtype == jnp.bool_:
+            return a.astype(jnp.uint8)
+        return jax.lax.bitcast_convert_type(a, jnp.uint8).reshape(a.shape[0], -1)
+
+    return jnp.concatenate([as_bytes(a) for a in leaves], axis=1)
 
 
 def default_devices() -> list:
@@ -279,28 +311,51 @@ def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placeme
         for slot in free:
             member[slot], fresh[slot], start[slot] = queue.pop(), True, 0
         if not queue and B > placement.n:
-            B2 = max(lane_bucket(int((member >= 0).sum()), placement.n),
-                     lane_bucket(MIN_GATHERED, placement.n))
+            # each device keeps its own members: the bucket holds the most any device has
+            most = int((member >= 0).reshape(placement.n, -1).sum(axis=1).max())
+            B2 = max(lane_bucket(most * placement.n, placement.n), lane_bucket(MIN_GATHERED, placement.n))
             if B2 * SHRINK <= B:
-                keep = np.flatnonzero(member >= 0)
-                slots = np.concatenate([keep, np.flatnonzero(member < 0)[: B2 - keep.size]])
-                progress = placement.lanes(_gather(progress, jnp.asarray(slots)))
+                slots, local, _ = _device_slots(member >= 0, placement.n, B2 // placement.n, pad="others")
+                progress = placement.lanes(_gather(progress, placement.per_lane(local), placement.mesh))
                 member, fresh, start, B = member[slots], fresh[slots], start[slots], B2
                 stats.lane_buckets += (B,)
     return stats
 
 
+def _device_slots(want, n: int, size: int, pad: str):
+    """``size`` lanes of each of the n devices, from its own: first those where ``want``, then
+    (``pad="others"``) its other lanes or (``pad="first"``) its first wanted one again.  Returns
+    the lanes as global slots and as each device's local indices, device after device, and
+    which of them are wanted ones (not padding)."""
+    b = want.size // n
+    slots, wanted = [], []
+    for d in range(n):
+        mine = np.arange(d * b, (d + 1) * b)
+        chosen = mine[want[mine]][:size]
+        filler = mine[~want[mine]] if pad == "others" else np.full(size, chosen[0] if chosen.size else mine[0])
+        slots.append(np.concatenate([chosen, filler])[:size])
+        wanted.append(np.arange(size) < chosen.size)
+    slots = np.concatenate(slots)
+    return slots, slots - np.repeat(np.arange(n) * b, size), np.concatenate(wanted)
+
+
 def _report(st, pool, progress, member, slots, done, placement) -> None:
     """Form and hand over the solutions of the members on ``slots``, at most FINISH_LANES[1] at a
     time, padded to a power of two: a solution simulates its member once more, so padding costs,
-    and a few programs serve every lane bucket, whatever the number that finished."""
-    B = progress.passes.shape[0]
-    for lo in range(0, slots.size, FINISH_LANES[1]):
-        part = slots[lo:lo + FINISH_LANES[1]]
-        F = min(_pow2(max(part.size, FINISH_LANES[0])), FINISH_LANES[1], B)
-        padded = np.concatenate([part, np.full(F - part.size, part[0])])
-        sub = _gather(progress, jnp.asarray(padded))
-        sol = _finish(st, pool, jnp.asarray(member[padded]), sub)
-        sol = jax.tree_util.tree_map(placement.host, sol)
-        for j, slot in enumerate(part):
-            done(int(member[slot]), jax.tree_util.tree_map(lambda a: a[j], sol))
+    and a few programs serve every lane bucket, whatever the number that finished.  Each device
+    forms those of its own lanes: no lane's estimation moves between devices."""
+    n = placement.n
+    b = progress.passes.shape[0] // n
+    left = np.zeros(n * b, bool)
+    left[slots] = True
+    cap = max(FINISH_LANES[1] // n, 1)
+    while left.any():
+        most = int(left.reshape(n, b).sum(axis=1).max())
+        F = min(_pow2(max(min(most, cap), -(-FINISH_LANES[0] // n))), _pow2(cap), b)
+        chosen, local, real = _device_slots(left, n, F, pad="first")
+        sub = _gather(progress, placement.per_lane(local), placement.mesh)
+        sol = _finish(st, pool, placement.per_lane(np.maximum(member[chosen], 0)), sub)
+        sol = placement.host(sol)
+        for j in np.flatnonzero(real):
+            done(int(member[chosen[j]]), jax.tree_util.tree_map(lambda a: a[j], sol))
+        left[chosen[real]] = False

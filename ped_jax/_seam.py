@@ -137,7 +137,7 @@ def functions(prep: Prepared) -> dict:
 
 
 def estimate_batch_rounds(model, maneuvers, *, batch_size=None, passes_per_round="default", devices=None,
-                          memory_bytes=None, **kwargs):
+                          memory_bytes=None, on_result=None, **kwargs):
     """:func:`ped_jax.estimate_batch` with what its rounds spent: ``(results, stats)``, stats with
     ``lane_passes`` (lanes × passes, all rounds), ``member_passes`` (the passes the members
     needed), ``rounds``, ``lane_buckets``, ``devices`` (how many the lanes were sharded over)
@@ -145,7 +145,7 @@ def estimate_batch_rounds(model, maneuvers, *, batch_size=None, passes_per_round
     ``batch_size`` or ``passes_per_round=None`` set the lanes).  ``passes_per_round=None`` runs
     one round, every lane to the slowest member's end (plain vmap); ``devices`` overrides
     ``jax.devices()``; ``memory_bytes`` is read as each device's free memory instead of the
-    measured one."""
+    measured one; ``on_result`` as for :func:`ped_jax.estimate_batch`."""
     from ._estimate import batch_rounds
     from ._rounds import PASSES_PER_ROUND, default_devices
 
@@ -154,7 +154,7 @@ def estimate_batch_rounds(model, maneuvers, *, batch_size=None, passes_per_round
     n_devices = len(devices) if devices is not None else len(default_devices())
     seen = {"lane_bytes": None}
     with _memory_reading(memory_bytes, seen):
-        results, stats = batch_rounds(tuple(maneuvers), model, o, batch_size, None, devices, ppr)
+        results, stats = batch_rounds(tuple(maneuvers), model, o, batch_size, on_result, devices, ppr)
     return results, dataclasses.asdict(stats) | {"overhead": stats.overhead, "devices": n_devices, **seen}
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+import ped_jax as pj
 from ped_jax import examples
 from ped_jax._seam import estimate_batch_rounds
 
@@ -18,6 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 NOISE = {"alpha": 2e-4, "q": 5e-4, "theta": 2e-4}
 KW = {"start": {k: 1.3 * v for k, v in examples.UNSTABLE_TRUTH.items()},
       "schedule": [("decoupled", 4), ("q decoupled", 10)]}
+N_MANY = 40
 TIMEOUT_S = 300  # a process that waits on a collective its peer never joins fails the test
 
 
@@ -36,17 +38,21 @@ jax.distributed.initialize(coordinator_address=f"127.0.0.1:{port}", num_processe
 sys.path.insert(0, tests)
 import ped_jax as pj
 from ped_jax._seam import estimate_batch_rounds
-from test_multihost import KW, maneuvers
+from test_multihost import KW, N_MANY, maneuvers
 ms = maneuvers()
 model = pj.examples.unstable_linear_model()
 seen = []
-res = pj.estimate_batch(model, ms, **KW, batch_size=4, on_result=lambda i, r: seen.append(i))
+# 32 lanes for 40 maneuvers: the queue refills lanes, then the tail moves into 16, each device
+# gathering only its own lanes
+res, many = estimate_batch_rounds(model, maneuvers(N_MANY), **KW, batch_size=32,
+                                  on_result=lambda i, r: seen.append(i))
 # the default lane count, each process reading a different free memory: process 1's holds two
 # lanes per device, 0's all; both must run the same lanes (the least), or a collective waits forever
 tight, stats = estimate_batch_rounds(model, ms, memory_bytes=None if pid == 0 else 4 * lane_bytes, **KW)
 dump = lambda rs: [dict(maneuvers=r.maneuvers, params=r.params, std=r.std) for r in rs]
 json.dump(dict(processes=jax.process_count(), local=jax.local_device_count(), seen=seen, results=dump(res),
-               tight=dump(tight), stats={k: stats[k] for k in ("devices", "lane_buckets")}), open(out, "w"))
+               tight=dump(tight), stats={k: stats[k] for k in ("devices", "lane_buckets")},
+               many_buckets=many["lane_buckets"]), open(out, "w"))
 """
 
 
@@ -92,10 +98,12 @@ def _worst(a: list[dict], b: list, field: str) -> float:
 
 @pytest.fixture(scope="module")
 def alone():
-    """The same batch in this one process (one device), and one lane's bytes."""
-    results, stats = estimate_batch_rounds(examples.unstable_linear_model(), maneuvers(), **KW, devices=None)
+    """In this one process (one device): the batch of 8 and one lane's bytes, and each of the
+    N_MANY maneuvers estimated alone (a batch equals its members' single estimates to 1e-12)."""
+    model = examples.unstable_linear_model()
+    results, stats = estimate_batch_rounds(model, maneuvers(), **KW, devices=None)
     assert stats["devices"] == 1 and stats["lane_buckets"] == (8,)
-    return results, stats["lane_bytes"]
+    return results, stats["lane_bytes"], [pj.estimate(model, m, **KW) for m in maneuvers(N_MANY)]
 
 
 @pytest.fixture(scope="module")
@@ -104,11 +112,12 @@ def two(tmp_path_factory, alone):
 
 
 def test_two_processes_equal_one(two, alone):
-    alone = alone[0]
+    alone = alone[2]
     for p, got in enumerate(two):
         assert (got["processes"], got["local"]) == (2, 1)
-        assert sorted(got["seen"]) == list(range(8))  # each maneuver reported once
-        assert [r["maneuvers"] for r in got["results"]] == [[f"m{k}"] for k in range(8)]  # input order
+        assert got["many_buckets"] == [32, 16]  # the tail gathered, each device from its own lanes
+        assert sorted(got["seen"]) == list(range(N_MANY))  # each maneuver reported once
+        assert [r["maneuvers"] for r in got["results"]] == [[f"m{k}"] for k in range(N_MANY)]  # input order
         assert _worst(got["results"], alone, "params") <= 1e-12, p
         assert _worst(got["results"], alone, "std") <= 1e-12, p
 
