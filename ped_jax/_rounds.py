@@ -54,8 +54,6 @@ class Static(eqx.Module):
     fixed: jax.Array
 
 
-
-
 def _lane(st: Static, pool: Pool, m, plain=None):
     """Member m's OEM stage and start, gathered from the pool."""
     take = lambda a: a[m]  # noqa: E731
