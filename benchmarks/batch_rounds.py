@@ -190,7 +190,7 @@ def main(argv=None) -> dict:
             extra += _processes(name, M, repeats, a.processes)
         for row in extra:  # one alone as measured beside these rounds, else in this process
             row["one_s"] = row["one_s"] or rows[0]["one_s"]
-            row["rounds"]["gain_over_one"] = C.ratio(rows[0]["one_s"], row["rounds"]["per_maneuver_s"])
+            row["rounds"]["gain_over_one"] = C.ratio(row["one_s"], row["rounds"]["per_maneuver_s"])
             rows.append(row)
         report["cases"][name] = {"rows": rows}
         print(f"  {name}: done", flush=True)
