@@ -84,7 +84,7 @@ def _begin(st: Static, pool: Pool, member) -> Progress:
     return jax.vmap(one)(member)
 
 
-@eqx.filter_jit
+@jax.jit  # not eqx.filter_jit, which waits for the result: the host works on while a round runs
 def _advance(st: Static, pool: Pool, member, fresh, lanes: Progress, budget) -> Progress:
     """Start the fresh lanes' members, then up to ``budget`` passes on every unfinished lane."""
     TRACES["solve_batch"] += 1
@@ -292,15 +292,17 @@ def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placeme
     fresh = np.zeros(B, bool)
     start = np.zeros(B, np.int64)  # each lane's pass count at the round's start
     budget = jnp.asarray(passes_per_round if passes_per_round else 2 ** 30)
+    finished_before: list = []  # solutions formed after the last round, handed over while this one runs
     while (member >= 0).any():
         progress = _advance(st, pool, placement.per_lane(member), placement.per_lane(fresh), progress, budget)
+        _hand_over(finished_before, done)
         live = member >= 0
         passes = placement.host(progress.passes)
         stats.rounds += 1
         stats.lane_passes += B * int(np.max(passes[live] - start[live]))
         finished = np.flatnonzero(placement.host(progress.finished) & live)
         if finished.size:
-            _report(st, pool, progress, member, finished, done, placement)
+            finished_before = _report(st, pool, progress, member, finished, placement)
             stats.member_passes += int(passes[finished].sum())
             member[finished] = -1
         start = passes.copy()
@@ -317,7 +319,17 @@ def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placeme
                 progress = placement.lanes(_gather(progress, placement.per_lane(local), placement.mesh))
                 member, fresh, start, B = member[slots], fresh[slots], start[slots], B2
                 stats.lane_buckets += (B,)
+    _hand_over(finished_before, done)
     return stats
+
+
+def _hand_over(finished: list, done) -> None:
+    """``done(member, solution)`` for each (member, solution) in ``finished``, then empty it.
+    It runs after the next round is dispatched: the host's work on the results (and the
+    caller's) then overlaps that round's computation."""
+    for m, sol in finished:
+        done(m, sol)
+    finished.clear()
 
 
 def _device_slots(want, n: int, size: int, pad: str):
@@ -337,8 +349,8 @@ def _device_slots(want, n: int, size: int, pad: str):
     return slots, slots - np.repeat(np.arange(n) * b, size), np.concatenate(wanted)
 
 
-def _report(st, pool, progress, member, slots, done, placement) -> None:
-    """Form and hand over the solutions of the members on ``slots``, at most FINISH_LANES[1] at a
+def _report(st, pool, progress, member, slots, placement) -> list:
+    """The solutions of the members on ``slots``, as (member, solution) in NumPy, formed at most FINISH_LANES[1] at a
     time, padded to a power of two: a solution simulates its member once more, so padding costs,
     and a few programs serve every lane bucket, whatever the number that finished.  Each device
     forms those of its own lanes: no lane's estimation moves between devices."""
@@ -347,6 +359,7 @@ def _report(st, pool, progress, member, slots, done, placement) -> None:
     left = np.zeros(n * b, bool)
     left[slots] = True
     cap = max(FINISH_LANES[1] // n, 1)
+    out = []
     while left.any():
         most = int(left.reshape(n, b).sum(axis=1).max())
         F = min(_pow2(max(min(most, cap), -(-FINISH_LANES[0] // n))), _pow2(cap), b)
@@ -354,6 +367,6 @@ def _report(st, pool, progress, member, slots, done, placement) -> None:
         sub = _gather(progress, placement.per_lane(local), placement.mesh)
         sol = _finish(st, pool, placement.per_lane(np.maximum(member[chosen], 0)), sub)
         sol = placement.host(sol)
-        for j in np.flatnonzero(real):
-            done(int(member[chosen[j]]), jax.tree_util.tree_map(lambda a: a[j], sol))
+        out += [(int(member[chosen[j]]), jax.tree_util.tree_map(lambda a: a[j], sol)) for j in np.flatnonzero(real)]
         left[chosen[real]] = False
+    return out
