@@ -6,6 +6,8 @@ that can stop after any pass: each round advances every lane by a few passes,
 the members that have finished leave (their solution is formed and reported), and
 queued members take their lanes.  When the queue is empty the lanes are gathered
 into a smaller bucket as they empty, so the tail does not run half-empty lanes.
+Each round is dispatched before the host builds the results of the members that
+finished in the round before, so that host work overlaps the round's computation.
 
 The lane axis is sharded over the devices of ``jax.devices()`` (GPUs or TPUs;
 on CPU at most one device fewer than the cores, see :func:`default_devices`);
@@ -16,6 +18,7 @@ two, so a bounded number of programs is compiled: one per lane bucket.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 
 import equinox as eqx
@@ -71,7 +74,9 @@ def _coupled_round(schedule, member, fresh, lanes: Progress):
     return jnp.all(jnp.where(member >= 0, from_here[s], True))
 
 
-@eqx.filter_jit
+# The programs are jax.jit, not eqx.filter_jit, which waits for its result: the host works
+# on (the last round's results, the next round's lanes) while a program runs.
+@jax.jit
 def _begin(st: Static, pool: Pool, member) -> Progress:
     """Every lane's estimation before its first pass (a lane with no member is finished)."""
     TRACES["solve_batch"] += 1
@@ -84,7 +89,7 @@ def _begin(st: Static, pool: Pool, member) -> Progress:
     return jax.vmap(one)(member)
 
 
-@jax.jit  # not eqx.filter_jit, which waits for the result: the host works on while a round runs
+@jax.jit
 def _advance(st: Static, pool: Pool, member, fresh, lanes: Progress, budget) -> Progress:
     """Start the fresh lanes' members, then up to ``budget`` passes on every unfinished lane."""
     TRACES["solve_batch"] += 1
@@ -99,7 +104,7 @@ def _advance(st: Static, pool: Pool, member, fresh, lanes: Progress, budget) -> 
     return jax.vmap(one)(member, fresh, lanes)
 
 
-@eqx.filter_jit
+@jax.jit
 def _finish(st: Static, pool: Pool, member, sub: Progress):
     """The solutions of the members ``member``, whose finished estimations are ``sub``."""
     TRACES["solve_batch"] += 1
@@ -111,7 +116,7 @@ def _finish(st: Static, pool: Pool, member, sub: Progress):
     return jax.vmap(one)(member, sub)
 
 
-@eqx.filter_jit
+@functools.partial(jax.jit, static_argnames="mesh")
 def _gather(lanes: Progress, slots, mesh=None) -> Progress:
     """The lanes ``slots``; with a mesh, ``slots`` are each device's own (local) lane indices, and
     each device gathers from its own lanes: no lane's estimation moves between devices (or hosts)."""
@@ -292,15 +297,15 @@ def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placeme
     fresh = np.zeros(B, bool)
     start = np.zeros(B, np.int64)  # each lane's pass count at the round's start
     budget = jnp.asarray(passes_per_round if passes_per_round else 2 ** 30)
-    finished_before: list = []  # solutions formed after the last round, handed over while this one runs
+    finished_before: list = []  # solutions dispatched after the last round, handed over while this one runs
     while (member >= 0).any():
         progress = _advance(st, pool, placement.per_lane(member), placement.per_lane(fresh), progress, budget)
-        _hand_over(finished_before, done)
+        _hand_over(finished_before, done, placement)
         live = member >= 0
-        passes = placement.host(progress.passes)
+        passes, finished = placement.host((progress.passes, progress.finished))
         stats.rounds += 1
         stats.lane_passes += B * int(np.max(passes[live] - start[live]))
-        finished = np.flatnonzero(placement.host(progress.finished) & live)
+        finished = np.flatnonzero(finished & live)
         if finished.size:
             finished_before = _report(st, pool, progress, member, finished, placement)
             stats.member_passes += int(passes[finished].sum())
@@ -319,16 +324,18 @@ def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placeme
                 progress = placement.lanes(_gather(progress, placement.per_lane(local), placement.mesh))
                 member, fresh, start, B = member[slots], fresh[slots], start[slots], B2
                 stats.lane_buckets += (B,)
-    _hand_over(finished_before, done)
+    _hand_over(finished_before, done, placement)
     return stats
 
 
-def _hand_over(finished: list, done) -> None:
-    """``done(member, solution)`` for each (member, solution) in ``finished``, then empty it.
-    It runs after the next round is dispatched: the host's work on the results (and the
-    caller's) then overlaps that round's computation."""
-    for m, sol in finished:
-        done(m, sol)
+def _hand_over(finished: list, done, placement: Placement) -> None:
+    """``done(member, solution)`` for the solutions in ``finished`` (see :func:`_report`), then
+    empty it.  It runs after the next round is dispatched: the host's work on the results
+    (and the caller's) then overlaps that round's computation."""
+    for members, sol in finished:
+        sol = placement.host(sol)
+        for j, m in members:
+            done(m, jax.tree_util.tree_map(lambda a, j=j: a[j], sol))
     finished.clear()
 
 
@@ -350,10 +357,11 @@ def _device_slots(want, n: int, size: int, pad: str):
 
 
 def _report(st, pool, progress, member, slots, placement) -> list:
-    """The solutions of the members on ``slots``, as (member, solution) in NumPy, formed at most FINISH_LANES[1] at a
-    time, padded to a power of two: a solution simulates its member once more, so padding costs,
-    and a few programs serve every lane bucket, whatever the number that finished.  Each device
-    forms those of its own lanes: no lane's estimation moves between devices."""
+    """The solutions of the members on ``slots``, dispatched, not fetched: a list of
+    ([(row, member), ...], solutions).  They are formed at most FINISH_LANES[1] at a time,
+    padded to a power of two, so that a few programs serve every lane bucket, whatever the
+    number that finished.  Each device forms those of its own lanes: no lane's estimation
+    moves between devices."""
     n = placement.n
     b = progress.passes.shape[0] // n
     left = np.zeros(n * b, bool)
@@ -366,7 +374,6 @@ def _report(st, pool, progress, member, slots, placement) -> list:
         chosen, local, real = _device_slots(left, n, F, pad="first")
         sub = _gather(progress, placement.per_lane(local), placement.mesh)
         sol = _finish(st, pool, placement.per_lane(np.maximum(member[chosen], 0)), sub)
-        sol = placement.host(sol)
-        out += [(int(member[chosen[j]]), jax.tree_util.tree_map(lambda a: a[j], sol)) for j in np.flatnonzero(real)]
+        out.append(([(int(j), int(member[chosen[j]])) for j in np.flatnonzero(real)], sol))
         left[chosen[real]] = False
     return out
