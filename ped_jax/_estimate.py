@@ -344,9 +344,10 @@ def estimate_batch(
         batch_size: maneuvers estimated side by side (rounded up to the device
             count times a power of two).  Default: all of them, or as many as
             half the free device memory holds.
-        on_result: called as ``on_result(index, result)`` as each maneuver's
-            estimation finishes (``index`` into ``maneuvers``; in the order
-            they finish).
+        on_result: called as ``on_result(index, result)`` for each maneuver
+            (``index`` into ``maneuvers``; in the order they finish), while the
+            batch's next round computes: a round (two passes) after its
+            estimation has finished, or at the end.
 
     Returns one result per maneuver, in input order.
     """

@@ -286,7 +286,8 @@ class RoundStats:
 def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placement: Placement,
                passes_per_round: int | None = PASSES_PER_ROUND) -> RoundStats:
     """Estimate members 0..n_members-1 of the pool on ``lanes`` lanes; ``done(member, solution)``
-    as each finishes.  ``passes_per_round=None``: one round, every lane to the slowest's end."""
+    for each, once the round after the one it finished in is dispatched (or at the end).
+    ``passes_per_round=None``: one round, every lane to the slowest's end."""
     queue = list(range(n_members))[::-1]
     B = lanes
     member = np.full(B, -1)
