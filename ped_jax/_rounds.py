@@ -298,7 +298,7 @@ def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placeme
     fresh = np.zeros(B, bool)
     start = np.zeros(B, np.int64)  # each lane's pass count at the round's start
     budget = jnp.asarray(passes_per_round if passes_per_round else 2 ** 30)
-    finished_before: list = []  # solutions dispatched after the last round, handed over while this one runs
+    finished_before: list = []  # the solutions dispatched after the last round, handed over while this one runs
     while (member >= 0).any():
         progress = _advance(st, pool, placement.per_lane(member), placement.per_lane(fresh), progress, budget)
         _hand_over(finished_before, done, placement)
@@ -307,8 +307,8 @@ def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placeme
         stats.rounds += 1
         stats.lane_passes += B * int(np.max(passes[live] - start[live]))
         finished = np.flatnonzero(finished & live)
+        finished_before = _report(st, pool, progress, member, finished, placement)
         if finished.size:
-            finished_before = _report(st, pool, progress, member, finished, placement)
             stats.member_passes += int(passes[finished].sum())
             member[finished] = -1
         start = passes.copy()
@@ -330,14 +330,13 @@ def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placeme
 
 
 def _hand_over(finished: list, done, placement: Placement) -> None:
-    """``done(member, solution)`` for the solutions in ``finished`` (see :func:`_report`), then
-    empty it.  It runs after the next round is dispatched: the host's work on the results
-    (and the caller's) then overlaps that round's computation."""
+    """``done(member, solution)`` for the solutions in ``finished`` (see :func:`_report`).  It
+    runs after the next round is dispatched: the host's work on the results (and the
+    caller's) then overlaps that round's computation."""
     for members, sol in finished:
         sol = placement.host(sol)
         for j, m in members:
             done(m, jax.tree_util.tree_map(lambda a, j=j: a[j], sol))
-    finished.clear()
 
 
 def _device_slots(want, n: int, size: int, pad: str):
