@@ -143,9 +143,10 @@ def integrate(
     U, Y = jnp.asarray(U), jnp.asarray(Y)
 
     def violations(x_new, ks, y1):
-        nonfinite = ~jnp.all(jnp.isfinite(jnp.stack(ks))) | ~jnp.all(jnp.isfinite(x_new))
+        finite_k = jnp.isfinite(jnp.stack(ks))  # (stages, nx)
+        nonfinite = ~jnp.all(finite_k) | ~jnp.all(jnp.isfinite(x_new))
         over = jnp.abs(x_new) > overflow
-        return nonfinite, over, jnp.abs(x_new) / limits, jnp.abs(x_new - y1) / runaway
+        return finite_k, nonfinite, over, jnp.abs(x_new) / limits, jnp.abs(x_new - y1) / runaway
 
     # The scan carries only whether and where: the state and cause of the first
     # violation follow from re-taking that one step after the scan.
@@ -153,7 +154,7 @@ def integrate(
         x, diverged, sample, frozen = carry
         k, u0, u1, y0, y1 = xs
         x_new, ks = integrator_step(method, f, x, h, u0, u1, y0, y1, slopes=True)
-        nonfinite, over, past, away = violations(x_new, ks, y1)
+        _, nonfinite, over, past, away = violations(x_new, ks, y1)
         hard = nonfinite | jnp.any(over)
         bad = hard | jnp.any(past > 1.0) | jnp.any(away > 1.0)
         sample = jnp.where(bad & ~diverged, k + 1, sample)
@@ -167,8 +168,8 @@ def integrate(
     X = jnp.concatenate([x0[None], X])
     k = jnp.maximum(sample - 1, 0)  # the first violation's step starts where nothing was frozen yet
     x_new, ks = integrator_step(method, f, X[k], h, U[k], U[k + 1], Y[k], Y[k + 1], slopes=True)
-    nonfinite, over, past, away = violations(x_new, ks, Y[k + 1])
-    bad_k = jnp.stack([~jnp.isfinite(ki) for ki in ks])  # (stages, nx)
+    finite_k, nonfinite, over, past, away = violations(x_new, ks, Y[k + 1])
+    bad_k = ~finite_k
     ratio = jnp.where(over | ~jnp.isfinite(x_new), jnp.inf, jnp.maximum(past, away))
     culprit = jnp.argmax(bad_k[jnp.argmax(jnp.any(bad_k, axis=1))])
     state = jnp.where(jnp.any(bad_k), culprit, jnp.argmax(ratio))
