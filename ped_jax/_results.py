@@ -6,6 +6,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -300,8 +301,7 @@ class EstimationResult:
         try:
             d = json.loads(text)
         except json.JSONDecodeError as err:
-            at_end = err.pos >= len(text.rstrip()) or err.msg.startswith("Unterminated string")
-            what = "truncated" if at_end else "not valid JSON"
+            what = "truncated" if _json_prefix(text) else "not valid JSON"
             raise ValueError(f"from_json: {where} is {what} (line {err.lineno}, column {err.colno}: "
                              f"{err.msg})") from None
         if not isinstance(d, dict) or d.get("format") not in _FORMATS:
@@ -412,6 +412,64 @@ def _json_text(source) -> tuple[str, str]:
         raise ValueError(f"from_json: {where} is not a text file (it holds NUL bytes); "
                          "expected the JSON that to_json writes")
     return text, where
+
+
+# Tokens of the JSON that json.loads reads (NaN and Infinity too), whole and cut off: a
+# string up to a partial escape ("\u12"), a number such as "-", "1." or "1.5e+", a literal.
+_JSON_SPACE = re.compile(r"[ \t\n\r]*")
+_JSON_CHARS = r'(?:[^"\\\x00-\x1f]|\\["\\/bfnrt]|\\u[0-9a-fA-F]{4})*'
+_JSON_LITERALS = ("true", "false", "null", "NaN", "Infinity", "-Infinity")
+_JSON_NUMBER = r"-?(?:0|[1-9][0-9]*)(?:\.[0-9]+)?(?:[eE][-+]?[0-9]+)?"
+_JSON_NUMBER_CUT = r"-?(?:(?:0|[1-9][0-9]*)(?:\.[0-9]*|(?:\.[0-9]+)?[eE][-+]?[0-9]*)?)?"
+_JSON_LITERAL_CUT = "|".join(re.escape(lit[:k]) for lit in _JSON_LITERALS for k in range(1, len(lit)))
+_JSON_TOKEN = re.compile(rf'(?P<string>"{_JSON_CHARS}")|(?P<punct>[\[\]{{}}:,])'
+                         rf'|(?P<scalar>{"|".join(_JSON_LITERALS)}|{_JSON_NUMBER})')
+_JSON_CUT = re.compile(rf'(?:(?P<string>"{_JSON_CHARS}(?:\\(?:u[0-9a-fA-F]{{0,3}})?)?)'
+                       rf"|(?P<scalar>{_JSON_NUMBER_CUT}|{_JSON_LITERAL_CUT}))\Z")
+_JSON_VALUE = frozenset({"string", "scalar", "{", "["})
+
+
+def _json_prefix(text: str) -> bool:
+    """Whether ``text`` is the beginning of some JSON document: cut off, not wrong before its end.
+
+    A scan of the grammar: the nesting stack and the set of tokens that may come
+    next.  The last token may be cut anywhere, so each token is first tried as one
+    cut off at the end of the text (matched whole, the number in ``[1.5e`` ends at ``1.5``).
+    """
+    stack: list[str] = []
+    expect, i = _JSON_VALUE, 0
+    while True:
+        i = _JSON_SPACE.match(text, i).end()
+        if i == len(text):
+            return True
+        cut = _JSON_CUT.match(text, i)
+        if cut:
+            return cut.lastgroup in expect or (cut.lastgroup == "string" and "key" in expect)
+        token = _JSON_TOKEN.match(text, i)
+        if token is None:
+            return False
+        kind = token.group() if token.lastgroup == "punct" else token.lastgroup
+        kind = "key" if kind == "string" and "key" in expect else kind
+        if kind not in expect:
+            return False
+        expect, i = _json_next(stack, kind), token.end()
+
+
+def _json_next(stack: list[str], kind: str) -> frozenset[str]:
+    """The tokens that may follow one of ``kind`` (``stack``: the open ``{`` and ``[``, updated)."""
+    if kind in ("{", "["):
+        stack.append(kind)
+        return frozenset({"key", "}"}) if kind == "{" else _JSON_VALUE | {"]"}
+    if kind == "key":
+        return frozenset({":"})
+    if kind == ":":
+        return _JSON_VALUE
+    if kind == ",":
+        return frozenset({"key"}) if stack[-1] == "{" else _JSON_VALUE
+    if kind in ("}", "]"):
+        stack.pop()
+    # a value is complete: what its container lets follow (nothing at the top level)
+    return frozenset({",", "}" if stack[-1] == "{" else "]"}) if stack else frozenset()
 
 
 def _nulls(obj):

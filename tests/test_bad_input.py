@@ -192,9 +192,15 @@ def test_model_function_errors_say_which_function_and_why():
         pj.LinearModel(("a", "b"), ("u",), ("a",), {"k": 1.0}, F=[["k", "--k"], [0, 1]])
 
 
-def test_from_json_on_broken_files_names_the_file(tmp_path):
+@pytest.fixture(scope="module")
+def good_json():
+    """A real document from to_json (both from_json tests read it)."""
     man = H.stable_maneuver(n=50)
-    good = pj.estimate(H.stable_model(), man, schedule=[("coupled", 2)]).to_json()
+    return pj.estimate(H.stable_model(), man, schedule=[("coupled", 2)]).to_json()
+
+
+def test_from_json_on_broken_files_names_the_file(tmp_path, good_json):
+    good = good_json
     d = json.loads(good)
     del d["history"]
     files = {
@@ -215,3 +221,54 @@ def test_from_json_on_broken_files_names_the_file(tmp_path):
         pj.EstimationResult.from_json("hello")
     with pytest.raises(FileNotFoundError, match=r"from_json: file '.*none.json' not found"):
         pj.EstimationResult.from_json(tmp_path / "none.json")
+
+
+def _json_cuts(good):
+    """Where to cut ``good``: a spread over the whole text, and inside each kind of token."""
+    cuts = set(np.linspace(1, len(good) - 1, 200).astype(int).tolist())
+    for pattern, offsets in [
+        (r"-?\d+\.\d+e-\d+", (1, 2, 5, -4, -3, -2, -1)),  # in the digits, after "e", after "e-"
+        (r"-\d", (1,)),  # just after a "-"
+        (r'"[a-z_]{4,}"', (1, 2, -1)),  # inside a key or string, before its closing quote
+        (r"true|null", (1, 2, 3)),  # inside a literal
+        (r": ", (1, 2)),  # after a colon, before the value
+        (r",\n", (1, 2)),  # after a comma, before the next entry
+        (r"\[\n\s*\[", (1, 2, 4)),  # inside nested arrays
+    ]:
+        found = list(re.finditer(pattern, good))
+        assert found, pattern
+        for m in found[:3] + found[-3:]:
+            cuts.update(m.start() + k if k > 0 else m.end() + k for k in offsets)
+    return sorted(cuts)
+
+
+def test_from_json_says_truncated_wherever_the_text_ends(good_json):
+    """Issue 23: "truncated" did not depend on where the cut falls (in a number, a literal, ...)."""
+    good = good_json
+    for k in _json_cuts(good):
+        with pytest.raises(ValueError, match=r"from_json: the JSON text is truncated \(line \d+, column \d+: "):
+            pj.EstimationResult.from_json(good[:k])
+    escaped = json.dumps({"message": "α\n\"β\"", "x": [-1.5e-3, True, False, None, [], {}]}, indent=1)
+    assert "\\u03b1" in escaped
+    for k in range(1, len(escaped)):  # every cut, an escape's ("\u03") included
+        with pytest.raises(ValueError, match=r"from_json: the JSON text is truncated"):
+            pj.EstimationResult.from_json(escaped[:k])
+    broken = [
+        good.replace(":", " =", 1)[: len(good) // 2],  # an error early, then cut off
+        good.replace(",\n", ",\n}", 1)[: len(good) // 2],
+        '{"a": [1.5e]',
+        '{"a": tru, "b"',
+        '{"a": [01, 2',
+        '{"a" 1',
+        '{"a": [1, 2,]',
+        '{"a": "\\x',
+        '{"a": "\\u12g4',
+        '{"a": "tab\tin a string',
+        '{"a": [-, 1',
+        '{"a": 1}, {"b"',
+        '{"a": 1}\n}',
+        '{1: 2',
+    ]
+    for text in broken:
+        with pytest.raises(ValueError, match=r"from_json: the JSON text is not valid JSON \(line \d+, column \d+: "):
+            pj.EstimationResult.from_json(text)
