@@ -10,9 +10,17 @@ environment sets it: jaxlib's batched LAPACK kernels (vmapped SVD, eigh, solves)
 run their chunks on XLA's thread pool, and a multithreaded OpenBLAS under them can
 corrupt the heap (jax-ml/jax#39292).  ped_jax's matrices are small; one BLAS thread
 costs them nothing.
+
+The estimation engine is imported with the package; the campaigns, the filter error
+method, :mod:`ped_jax.examples`, :mod:`ped_jax.inputs`, :mod:`ped_jax.plot` (matplotlib)
+and :mod:`ped_jax.models` are imported when first used (``ped_jax.estimate_fem``,
+``from ped_jax import run_campaign``, ...): the same objects, without their import time
+for a program that never uses them.
 """
 
+import importlib
 import os
+from typing import TYPE_CHECKING
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
@@ -26,16 +34,23 @@ _configure_cache()
 
 __version__ = "0.1.0"
 
-from ._coupling import Coupling
-from ._equation_error import equation_error
-from ._estimate import estimate, estimate_batch
-from ._maneuver import Maneuver
-from ._model import LinearModel, Model, Parameter
-from ._residuals import ResidualDiagnostics
-from ._results import EstimationResult, History, StageRecord, Status
-from ._simulate import Simulation, simulate
-from ._modal import Mode, Modes, modes
-from . import examples, inputs
+# The engine, eager; FilterInfo and the loaders too: ._results imports them (no SciPy, no pandas).
+from ._coupling import Coupling  # noqa: E402
+from ._equation_error import equation_error  # noqa: E402
+from ._estimate import estimate, estimate_batch  # noqa: E402
+from ._filter_info import FilterInfo  # noqa: E402
+from ._io import from_arrays, from_dataframe, load_ascii, load_csv, load_npz, save_csv, save_npz  # noqa: E402
+from ._maneuver import Maneuver  # noqa: E402
+from ._modal import Mode, Modes, modes  # noqa: E402
+from ._model import LinearModel, Model, Parameter  # noqa: E402
+from ._residuals import ResidualDiagnostics  # noqa: E402
+from ._results import EstimationResult, History, StageRecord, Status  # noqa: E402
+from ._simulate import Simulation, simulate  # noqa: E402
+
+if TYPE_CHECKING:  # imported on first use, by __getattr__ below
+    from . import examples, inputs, models, plot
+    from ._campaign import CampaignResult, CampaignRow, run_campaign
+    from ._fem import estimate_fem, estimate_fem_batch
 
 __all__ = [
     "Coupling",
@@ -57,18 +72,48 @@ __all__ = [
     "modes",
     "set_cache_dir",
     "simulate",
+    # loaders
+    "from_arrays",
+    "from_dataframe",
+    "load_ascii",
+    "load_csv",
+    "load_npz",
+    "save_csv",
+    "save_npz",
+    # campaigns
+    "CampaignResult",
+    "CampaignRow",
+    "run_campaign",
+    # the filter error method
+    "FilterInfo",
+    "estimate_fem",
+    "estimate_fem_batch",
 ]
 
-# Loaders (ped_jax.plot and ped_jax.models.hfb320 are imported on demand).
-from ._io import from_arrays, from_dataframe, load_ascii, load_csv, load_npz, save_csv, save_npz  # noqa: E402
+# name -> the module that defines it, imported on first access (PEP 562)
+_LAZY = {
+    "CampaignResult": "._campaign",
+    "CampaignRow": "._campaign",
+    "run_campaign": "._campaign",
+    "estimate_fem": "._fem",
+    "estimate_fem_batch": "._fem",
+}
+# submodules reachable as attributes without their own import statement
+_SUBMODULES = ("examples", "inputs", "models", "plot")
 
-__all__ += ["from_arrays", "from_dataframe", "load_ascii", "load_csv", "load_npz", "save_csv", "save_npz"]
 
-from ._campaign import CampaignResult, CampaignRow, run_campaign  # noqa: E402
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+    elif name in _SUBMODULES:
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value  # later accesses do not come here
+    return value
 
-__all__ += ["CampaignResult", "CampaignRow", "run_campaign"]
 
-from ._fem import estimate_fem, estimate_fem_batch  # noqa: E402
-from ._filter_info import FilterInfo  # noqa: E402
-
-__all__ += ["FilterInfo", "estimate_fem", "estimate_fem_batch"]
+def __dir__() -> list[str]:
+    # examples and inputs were attributes of an imported ped_jax before they were lazy;
+    # plot and models (matplotlib, file loaders) never were until imported
+    return sorted({*globals(), *__all__, "examples", "inputs"})
