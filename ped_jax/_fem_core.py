@@ -101,14 +101,18 @@ def ml_cost(nus, Gs):
     return total
 
 
+def _cost(runs) -> tuple[Array, Array]:
+    """The cost of the runs (inf where the filter is unusable) and whether it is usable."""
+    ok = usable(runs)
+    cost = ml_cost([r.nu for r in runs], [r.G for r in runs])
+    return jnp.where(ok & jnp.isfinite(cost), cost, jnp.inf), ok
+
+
 def evaluate(spec: Spec, tr: Transform, z, fixed_values, data):
     """At z: innovations, filters, the cost and whether everything is usable (no derivatives)."""
-    theta = tr.theta(spec.kinds, z)
-    runs = _run(spec, theta, fixed_values, data)
-    nus = [r.nu for r in runs]
-    ok = usable(runs)
-    cost = ml_cost(nus, [r.G for r in runs])
-    return nus, [r.filter for r in runs], jnp.where(ok & jnp.isfinite(cost), cost, jnp.inf), ok, [r.finite for r in runs]
+    runs = _run(spec, tr.theta(spec.kinds, z), fixed_values, data)
+    cost, ok = _cost(runs)
+    return [r.nu for r in runs], [r.filter for r in runs], cost, ok, [r.finite for r in runs]
 
 
 def usable(runs) -> Array:
@@ -168,3 +172,25 @@ def information(spec: Spec, tr: Transform, z, fixed_values, data):
     r, J_theta = jnp.where(jnp.isfinite(r), r, 0.0), jnp.where(jnp.isfinite(J_theta), J_theta, 0.0)
     J_z = J_theta * tr.slope(spec.kinds, z)[None, :]
     return J_z.T @ r, J_z.T @ J_z, J_theta.T @ J_theta, runs
+
+
+class AtPoint(NamedTuple):
+    """What the result reads at a point: the Fisher information in θ and, per maneuver, the
+    innovations, the filter and whether the innovations stayed finite."""
+
+    information: Array
+    innovations: list
+    filters: list
+    finite: list
+
+
+def scoring_pass(spec: Spec, tr: Transform, z, fixed_values, data):
+    """At z, in one forward pass: the cost (:func:`evaluate`'s), its gradient and the Fisher
+    information in z, and the :class:`AtPoint`.
+
+    The filter's values are the primal part of the pass that differentiates it, so one
+    pass serves both the step control (the cost at a trial point) and the next step.
+    """
+    g, M_z, M, runs = information(spec, tr, z, fixed_values, data)
+    cost, _ = _cost(runs)
+    return cost, g, M_z, AtPoint(M, [r.nu for r in runs], [r.filter for r in runs], [r.finite for r in runs])
