@@ -22,7 +22,6 @@ from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ._assemble import _singular
@@ -93,10 +92,10 @@ class _Setup(NamedTuple):
 
     spec: Spec
     tr: Transform
-    z0: jnp.ndarray
+    z0: np.ndarray
     theta0: np.ndarray
     values: dict
-    fixed_values: jnp.ndarray
+    fixed_values: np.ndarray
     relax: tuple[int, ...]  # the R entries started from the innovations
 
 
@@ -159,13 +158,14 @@ def _setup(model, ms, start, fixed, process_noise, integrator, full=False, form=
     scale = np.array([np.sqrt(max(diag(offs[n][1]) * diag(offs[n][2]), 1e-300)) if n in offs else 1.0
                       for n in free_f])
     nf = len(free_f)
-    tr = Transform(jnp.concatenate([tr_m.lo, jnp.asarray(lo)]), jnp.concatenate([tr_m.hi, jnp.full(nf, jnp.inf)]),
-                   jnp.concatenate([tr_m.scale, jnp.asarray(scale)]))
+    # NumPy on the host: an eager jnp operation compiles a small program of its own.
+    tr = Transform(np.concatenate([np.asarray(tr_m.lo), lo]), np.concatenate([np.asarray(tr_m.hi), np.full(nf, np.inf)]),
+                   np.concatenate([np.asarray(tr_m.scale), scale]))
     th_f = theta0[len(free_m):]
     z_f = np.where(np.isin(np.array(free_f), list(offs)), th_f / scale, np.log(np.maximum(th_f - lo, 1e-300)))
-    z0 = jnp.concatenate([z_m, jnp.asarray(z_f)])
+    z0 = np.concatenate([np.asarray(z_m), z_f])
     spec = Spec(model, model.structure_key, free, fixed_names, kinds, tuple(F0), integrator, off, form)
-    fixed_values = jnp.asarray([values[n] for n in fixed_names], dtype=jnp.float64)
+    fixed_values = np.asarray([values[n] for n in fixed_names], dtype=np.float64)
     relax = tuple(i for i, n in enumerate(free) if n in rnames and n not in start)
     return _Setup(spec, tr, z0, theta0, values, fixed_values, relax)
 
@@ -261,9 +261,9 @@ def estimate_fem(
     run = _check_options(method, max_iterations, rtol, integrator, process_noise_form, filter_form)
     su = _setup(model, ms, start, fixed, process_noise, integrator, run.full, run.form)
     data = prepare(model, ms, 10.0)
-    out = solve_fem(su.spec, su.tr, su.z0, su.fixed_values, data, jnp.asarray(max_iterations),
-                    jnp.asarray(float(rtol)), method=run.method, relax=su.relax, capacity=run.capacity)
-    return _from_iteration(model, ms, su.spec, su.tr, su.values, out, int(max_iterations), data)
+    out = solve_fem(su.spec, su.tr, su.z0, su.fixed_values, data, np.int64(max_iterations), np.float64(rtol),
+                    method=run.method, relax=su.relax, capacity=run.capacity)
+    return _from_iteration(model, ms, su.spec, su.tr, su.values, jax.device_get(out), int(max_iterations), data)
 
 
 def estimate_fem_batch(
@@ -301,11 +301,11 @@ def estimate_fem_batch(
     if any(su.spec != spec or su.relax != relax for su in setups):
         raise ValueError("maneuvers: the members do not give the same filter error problem (their channels differ)")
     datas = [prepare(model, ms, 10.0) for ms in members]
-    stack = lambda *xs: jnp.stack(xs)
+    stack = lambda *xs: np.stack([np.asarray(x) for x in xs])  # noqa: E731
     out = solve_fem_batch(spec, jax.tree_util.tree_map(stack, *[su.tr for su in setups]),
-                          jnp.stack([su.z0 for su in setups]), jnp.stack([su.fixed_values for su in setups]),
-                          jax.tree_util.tree_map(stack, *datas), jnp.asarray(max_iterations),
-                          jnp.asarray(float(rtol)), method=run.method, relax=relax, capacity=run.capacity)
+                          stack(*[su.z0 for su in setups]), stack(*[su.fixed_values for su in setups]),
+                          jax.tree_util.tree_map(stack, *datas), np.int64(max_iterations), np.float64(rtol),
+                          method=run.method, relax=relax, capacity=run.capacity)
     out = jax.device_get(out)
     return [_from_iteration(model, ms, spec, su.tr, su.values,
                             jax.tree_util.tree_map(lambda a, i=i: a[i], out), int(max_iterations), d)
@@ -313,7 +313,7 @@ def estimate_fem_batch(
 
 
 def _from_iteration(model, ms, spec, tr, values, out, max_iterations, data) -> EstimationResult:
-    """The host's reading of one member's :class:`Iteration`: status, words and the result."""
+    """The host's reading of one member's :class:`Iteration` (fetched, NumPy): status, words and the result."""
     rows = int(out.rows)
     hist = [(np.asarray(out.theta[k]), float(out.cost[k])) for k in range(rows)]
     code, it = int(out.status), max(rows - 1, 0)
@@ -324,14 +324,18 @@ def _from_iteration(model, ms, spec, tr, values, out, max_iterations, data) -> E
     if code == UNUSABLE_START or not ok:
         status, why = _failure(out.filters, out.finite, [m.name for m in ms], spec.form == "extended")
     M = np.asarray(out.information) if ok else None
-    return _result(model, ms, spec, tr, out.z, values, out.innovations, out.filters, M, hist, it, status, why,
+    return _result(model, ms, spec, tr, values, out.innovations, out.filters, M, hist, it, status, why,
                    max_iterations, data)
 
 
-def _result(model, ms, spec, tr, z, values, nus, flts, M, rows, it, status, why,
+def _result(model, ms, spec, tr, values, nus, flts, M, rows, it, status, why,
             max_iterations, data) -> EstimationResult:
-    """The estimation result; the R entries are estimated with θ and F but reported as R, like the OEM's."""
-    theta_all = np.asarray(tr.theta(spec.kinds, z))
+    """The estimation result; the R entries are estimated with θ and F but reported as R, like the OEM's.
+
+    ``rows`` are the accepted iterates (θ, cost): the first is the start, the last the solution
+    (the iteration's first step always accepts the start).
+    """
+    theta_all = rows[-1][0]
     values = {**values, **dict(zip(spec.free, theta_all.tolist()))}
     pub = [i for i, n in enumerate(spec.free) if not n.startswith("R_")]
     free = tuple(spec.free[i] for i in pub)
@@ -354,7 +358,7 @@ def _result(model, ms, spec, tr, z, values, nus, flts, M, rows, it, status, why,
         keep = np.array([i for i, n in enumerate(spec.free) if n not in removed], dtype=int)
         if keep.size:  # the bounds of θ and F with R estimated too: the (θ, F) block of M⁻¹
             full = np.full(M.shape, np.nan)
-            full[np.ix_(keep, keep)] = np.asarray(covariance(jnp.asarray(M[np.ix_(keep, keep)])))
+            full[np.ix_(keep, keep)] = np.asarray(covariance(M[np.ix_(keep, keep)]))
             cov = full[np.ix_(pub, pub)]
             ok = np.all(np.isfinite(cov))
             info = np.linalg.inv(cov) if ok else info

@@ -21,6 +21,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
+import numpy as np
 import optimistix as optx
 
 from ._fem_core import AtPoint, Spec, scoring_pass
@@ -89,8 +90,8 @@ def _relaxed_R(spec: Spec, tr: Transform, z, at: AtPoint, relax):
     S = sum(jnp.diagonal(nu.T @ nu) for nu in nus) / N
     CPC = sum(nu.shape[0] * jnp.diagonal(f.C @ f.P @ f.C.T) for nu, f in zip(nus, flts)) / N
     R = jnp.maximum(S - CPC, R_START_FLOOR * jnp.maximum(S, 1e-300))
-    ix = jnp.asarray(relax)
-    outs = jnp.asarray([spec.model.outputs.index(spec.free[i][2:]) for i in relax])
+    ix = np.asarray(relax)  # constants (NumPy: no eager program at trace time)
+    outs = np.asarray([spec.model.outputs.index(spec.free[i][2:]) for i in relax])
     z_new = z.at[ix].set(jnp.log(R[outs] - tr.lo[ix]))
     return jnp.where(ok & jnp.all(jnp.isfinite(z_new)), z_new, z)
 
