@@ -62,15 +62,17 @@ def dare(Phi, C, Qd, R):
     The filter equation is the control one for (Φᵀ, Cᵀ); with A₀ = Φᵀ, G₀ = Cᵀ R⁻¹ C,
     H₀ = Q_d and W = I + G H: A ← A W⁻¹ A, G ← G + A W⁻¹ G Aᵀ, H ← H + Aᵀ H W⁻¹ A;
     H → P quadratically (Chu, Fan & Lin 2005).  Differentiated implicitly (:func:`_dare_jvp`).
+    R is diagonal (the measurement noise is white per channel), so R⁻¹ C is a division.
     """
     n = Phi.shape[0]
     eye = jnp.eye(n)
-    G0 = C.T @ _solve(R, C)
+    G0 = C.T @ (C / jnp.diagonal(R)[:, None])  # R is diagonal
 
     def body(_, s):
         A, Gm, H = s
         W = eye + Gm @ H
-        WiA, WiG = _solve(W, A), _solve(W, Gm)
+        WiAG = _solve(W, jnp.concatenate([A, Gm], axis=1))  # one factorisation of W for both
+        WiA, WiG = WiAG[:, :n], WiAG[:, n:]
         G1 = Gm + A @ WiG @ A.T
         H1 = H + A.T @ H @ WiA
         return A @ WiA, 0.5 * (G1 + G1.T), 0.5 * (H1 + H1.T)

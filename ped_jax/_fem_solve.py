@@ -104,10 +104,9 @@ def _scoring_step(descent, search, c: _Carry, trial, kinds_theta, max_iterations
     step_size, accept, _, search_state = search.step(first, c.y, c.y_eval, c.f_info, optx.FunctionInfo.Eval(f),
                                                      c.search_state)
     new_info = optx.FunctionInfo.EvalGradHessian(f, g, lx.MatrixLinearOperator(M, lx.positive_semidefinite_tag))
-    descent_state = jax.lax.cond(accept, lambda s: descent.query(c.y_eval, new_info, s), lambda s: s,
-                                 c.descent_state)
-    pick = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(accept, a, b), new, old)  # noqa: E731
-    z, f_info, at = pick((c.y_eval, new_info, at), (c.y, c.f_info, c.at))
+    z, f_info, at, descent_state = jax.lax.cond(
+        accept, lambda: (c.y_eval, new_info, at, descent.query(c.y_eval, new_info, c.descent_state)),
+        lambda: (c.y, c.f_info, c.at, c.descent_state))
     y_descent, _ = descent.step(step_size, descent_state)
     y_eval = z + y_descent
 
