@@ -20,14 +20,14 @@ not, since there the extra fusions cost more than the repeated calls save.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 
 import jax
 import jax.numpy as jnp
 from jax import lax
-from jax.extend import core
 from jax.extend.core import primitives as prim
+
+from ._jaxpr import evaluate
 
 
 def _held(v, x):
@@ -60,7 +60,6 @@ _tan = _held_function(lax.tan, lambda x, y: 1.0 + y * y)
 
 
 _SWAPS = {prim.sin_p: _sin, prim.cos_p: _cos, prim.tan_p: _tan}
-_JIT = getattr(prim, "jit_p", None) or getattr(prim, "pjit_p", None)  # older jax: pjit_p
 
 
 def _swap(eqn):
@@ -73,38 +72,6 @@ def _swap(eqn):
     return fn
 
 
-def _bind(eqn, ins):
-    """``eqn``'s primitive on ``ins``, as ``jax.core.eval_jaxpr`` binds it."""
-    params = eqn.primitive.get_bind_params(eqn.params)
-    subfuns, params = params if isinstance(params, tuple) else ((), params)  # older jax: (subfuns, params)
-    ctx = getattr(getattr(eqn, "ctx", None), "manager", None) or contextlib.nullcontext()
-    with ctx:
-        return eqn.primitive.bind(*subfuns, *ins, **params)
-
-
-def _evaluate(jaxpr, consts, args):
-    env = {}
-
-    def read(v):
-        return v.val if isinstance(v, core.Literal) else env[v]
-
-    env.update(zip(jaxpr.constvars, consts))
-    env.update(zip(jaxpr.invars, args))
-    for eqn in jaxpr.eqns:
-        ins = [read(v) for v in eqn.invars]
-        fn = _swap(eqn)
-        if fn is not None:
-            outs = [fn(*ins)]
-        elif eqn.primitive is _JIT:
-            inner = eqn.params["jaxpr"]
-            outs = _evaluate(inner.jaxpr, inner.consts, ins)
-        else:
-            outs = _bind(eqn, ins)
-            outs = outs if eqn.primitive.multiple_results else [outs]
-        env.update(zip(eqn.outvars, outs))
-    return [read(v) for v in jaxpr.outvars]
-
-
 def hold_trigonometry(fn):
     """``fn`` with its real sines, cosines and tangents computed once per value (same results)."""
 
@@ -113,7 +80,7 @@ def hold_trigonometry(fn):
         flat, tree = jax.tree_util.tree_flatten(args)
         closed, shape = jax.make_jaxpr(lambda *a: fn(*jax.tree_util.tree_unflatten(tree, a)),
                                        return_shape=True)(*flat)
-        outs = _evaluate(closed.jaxpr, closed.consts, flat)
+        outs = evaluate(closed.jaxpr, closed.consts, flat, swap=_swap)
         return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shape), outs)
 
     return held

@@ -14,6 +14,7 @@ import numpy as np
 
 from ._maneuver import real_number
 from ._fingerprint import fields_except, fingerprint
+from ._rows import decoupled_rows
 from ._types import InputVector, Params, StateVector
 
 
@@ -201,14 +202,13 @@ class Model(eqx.Module):
         ``KO`` is the (n_states, n_states) 0/1 array of the coupling (data, not
         structure: one compiled program serves every coupling); None is coupled.
         Row i of KO says which integrated states state i's equation sees; the
-        others are the measured ones (KOI = 1 - KO).  Each row is its own call of
-        f of which only row i is kept, so XLA drops the other rows' work: for a
-        model written row by row this costs about one evaluation of f.
+        others are the measured ones (KOI = 1 - KO).  Row i evaluates only the
+        equations behind its own value (:mod:`ped_jax._rows`): for a model written
+        row by row this costs about one evaluation of f, in program and in time.
         """
         if KO is None:
             return self.state_fn(x, u, p)
-        return jnp.stack([jnp.asarray(self.state_fn(jnp.where(KO[i] > 0, x, y), u, p))[i]
-                          for i in range(x.shape[0])])
+        return decoupled_rows(self.state_fn, x, y, u, p, KO)
 
     def _check_shapes(self) -> None:
         nx, nu, ny = len(self.states), len(self.inputs), len(self.outputs)
