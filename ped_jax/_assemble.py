@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-import jax.numpy as jnp
-
-from ._oem import covariance
+from ._integrate import UNNAMED
 from ._per_maneuver import qualified
 from ._problem import describe_divergence, split_qualified
-from ._residuals import diagnose, sandwich
+from ._residuals import coloured_information, covariance, diagnose, sandwich
 from ._results import EstimationResult, History, StageRecord
+from ._simulate import name_divergence
 from ._status import DIVERGED, SKIPPED, Status
 
 SINGULAR_RCOND = 1e-12  # smallest/largest eigenvalue of the scaled information matrix
@@ -32,7 +31,8 @@ def to_result(setup, out, data) -> EstimationResult:
     records, fallback, divergence = _stages(setup, out, data, final)
     history = _history(setup, out)
 
-    Mfi = out.information
+    J = np.asarray(out.J)
+    Mfi = J.T @ J if final >= 0 else np.full((nf, nf), np.nan)
     singular = _singular(free, Mfi) if final >= 0 else []
     on_bounds = _on_bounds(free, theta, np.asarray(setup.tr.lo), np.asarray(setup.tr.hi)) if final >= 0 else {}
     status, message = _final_status(records, final, singular, on_bounds)
@@ -40,7 +40,8 @@ def to_result(setup, out, data) -> EstimationResult:
     removed.update({n: f"on its {side}: the CR bound does not apply" for n, side in on_bounds.items()
                     if n not in removed})
     if final >= 0:
-        cov, cov_c = _bounds(free, Mfi, out.cov, out.coloured, removed)
+        coloured = coloured_information(J, out.r, [d.Z.shape for d in data])
+        cov, cov_c = _bounds(free, Mfi, coloured, removed)
     else:
         cov = cov_c = np.full((nf, nf), np.nan)
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
@@ -96,14 +97,13 @@ def _history(setup, out) -> History:
 
 def _stages(setup, out, data, final):
     """The stage records, the fallback text and where the (decisive) divergence happened."""
-    model = setup.problem.model
     records, fallback, divergence = [], None, None
     for s, (coupling, n_iter) in enumerate(setup.schedule):
         code = int(out.stages.status[s])
         status = Status.from_code(code)
         msg = status.message
         if code == DIVERGED:
-            where = _where(model, setup.maneuvers, data, out.stages.div, s)
+            where = _where(setup, data, out.stages.div, s)
             msg = f"diverged: {where['text']}"
             if divergence is None or s > final:
                 divergence = {**where, "stage": s, "coupling": coupling.label}
@@ -117,13 +117,18 @@ def _stages(setup, out, data, final):
     return records, fallback, divergence
 
 
-def _where(model, maneuvers, data, div, s) -> dict:
-    """Maneuver, time and state of the first diverged maneuver of stage s."""
+def _where(setup, data, div, s) -> dict:
+    """Maneuver, time and state of the first diverged maneuver of stage s.  The iterations
+    record where it diverged; the state and cause come from that step, re-taken."""
     idx = np.flatnonzero(div.maneuver[s])
     m = int(idx[0]) if idx.size else 0
-    sample = int(div.sample[s][m])
+    sample, state, cause = int(div.sample[s][m]), int(div.state[s][m]), int(div.cause[s][m])
+    if state == UNNAMED:
+        problem = setup.problem
+        KO = np.asarray(setup.schedule[s][0].KO, np.float64) if problem.decoupling else None
+        state, cause = name_divergence(problem, KO, div.theta[s], setup.fixed_values, data[m])
     t = float(data[m].t0 + sample * data[m].h)
-    return describe_divergence(model, maneuvers[m].name, t, sample, int(div.state[s][m]), int(div.cause[s][m]))
+    return describe_divergence(setup.problem.model, setup.maneuvers[m].name, t, sample, state, cause)
 
 
 def _singular(free, M) -> list[str]:
@@ -157,25 +162,20 @@ def _on_bounds(free, theta, lo, hi) -> dict[str, str]:
     return out
 
 
-def _bounds(free, M, cov, B, removed):
+def _bounds(free, M, B, removed):
     """The classical CR covariance M⁻¹ and the coloured-residual one M⁻¹ B M⁻¹.
 
     Parameters in ``removed`` get NaN rows and columns; the others' bounds are
     those with the removed ones held at their values (M restricted to the rest).
     """
     nf = len(free)
-    if removed:
-        keep = np.flatnonzero(~np.isin(np.array(free), list(removed)))
-        cov = np.full((nf, nf), np.nan)
-        if keep.size:
-            cov[np.ix_(keep, keep)] = np.asarray(covariance(jnp.asarray(M[np.ix_(keep, keep)])))
-    else:
-        keep = np.arange(nf)
-    cov_c = np.full((nf, nf), np.nan)
+    keep = np.flatnonzero(~np.isin(np.array(free), list(removed))) if removed else np.arange(nf)
+    cov, cov_c = np.full((nf, nf), np.nan), np.full((nf, nf), np.nan)
     if keep.size:
         k = np.ix_(keep, keep)
-        cov_c[k] = sandwich(np.asarray(cov[k]), np.asarray(B[k]))  # on the host: NumPy
-    return np.asarray(cov), cov_c
+        cov[k] = covariance(M[k])
+        cov_c[k] = sandwich(cov[k], B[k])
+    return cov, cov_c
 
 
 def _final_status(records, final, singular, on_bounds):

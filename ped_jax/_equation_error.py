@@ -19,10 +19,10 @@ import numpy as np
 import optimistix as optx
 
 from ._assemble import _bounds, _on_bounds, _singular
+from ._compile import program
 from ._estimate import _as_maneuvers, _start_value
 from ._maneuver import Maneuver
 from ._model import Model
-from ._oem import covariance
 from ._problem import Problem, make_transform, measured_channels, param_dict, transform_kinds
 from ._residuals import coloured_information, diagnose
 from ._results import EstimationResult, History, StageRecord
@@ -80,7 +80,7 @@ def _errors(problem: Problem, tr, z, fixed, data):
     return out
 
 
-@eqx.filter_jit
+@program
 def _fit(problem: Problem, max_steps: int, z0, tr, fixed, data, rtol):
     """Weighted least squares on the equation errors, re-weighted REWEIGHTINGS times."""
     TRACES["equation_error"] += 1
@@ -104,11 +104,8 @@ def _fit(problem: Problem, max_steps: int, z0, tr, fixed, data, rtol):
     J = jax.jacfwd(residual)(z, w)
     dtheta = jax.jvp(lambda zz: tr.theta(problem.kinds, zz), (z,), (jnp.ones_like(z),))[1]
     J_theta = J / jnp.where(dtheta != 0, dtheta, 1.0)[None, :]  # the Jacobian in θ, not z
-    es = _errors(problem, tr, z, fixed, data)
-    r = residual(z, w)
-    B = coloured_information(J_theta, r, [d.Xdot.shape for d in data])
-    info = J_theta.T @ J_theta
-    return z, es, var, info, covariance(info), B, rows, steps, ok
+    # The information matrix and the CR bounds follow on the host (see _result).
+    return tr.theta(problem.kinds, z), _errors(problem, tr, z, fixed, data), var, J_theta, residual(z, w), rows, steps, ok
 
 
 def _check_window(window, maneuvers) -> int:
@@ -222,14 +219,15 @@ def equation_error(
 
 
 def _result(model, ms, problem, values, theta0, tr, out, data, max_iterations) -> EstimationResult:
-    z, es, var, info, cov, B, rows, steps, ok = out
+    theta, es, var, J, r, rows, steps, ok = out
     free = problem.free
-    theta = np.asarray(tr.theta(problem.kinds, jnp.asarray(z)))
+    info = J.T @ J
+    B = coloured_information(J, r, [d.Xdot.shape for d in data])
     singular = _singular(free, info)
     on_bounds = _on_bounds(free, theta, np.asarray(tr.lo), np.asarray(tr.hi))
     removed = {n: "singular information matrix: not identifiable" for n in singular}
     removed.update({n: f"on its {b}: the CR bound does not apply" for n, b in on_bounds.items() if n not in removed})
-    cov, cov_c = _bounds(free, info, cov, B, removed)
+    cov, cov_c = _bounds(free, info, B, removed)
     std, std_c = (np.sqrt(np.maximum(np.diag(c), 0.0)) for c in (cov, cov_c))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)

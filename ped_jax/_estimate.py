@@ -8,7 +8,6 @@ import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ._assemble import to_result
@@ -76,7 +75,8 @@ def schedule_data(schedule, n_states: int) -> ScheduleData:
     iters = np.zeros(S, dtype=np.int64)
     for s, (c, n) in enumerate(schedule):
         KO[s], iters[s] = c.KO, n
-    return ScheduleData(jnp.asarray(KO), jnp.asarray(iters), jnp.asarray(len(schedule)))
+    # NumPy: jit takes host arrays as they are (jnp.asarray would compile a program per shape).
+    return ScheduleData(KO, iters, np.int64(len(schedule)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,7 +205,8 @@ def _setup(model, maneuvers, o: _Options, structure_key=None) -> tuple[Setup, li
     values = {**model.default_params(), **{k: v for k, v in start.items() if k in names}}
     problem = Problem(model, model.structure_key if structure_key is None else structure_key, free, fixed_names,
                       transform_kinds(model, free) + (0,) * len(lay.free), o.integrator, o.covariance,
-                      len(lay.free), bool(o.R_per_maneuver), maneuver_free=lay.free)
+                      len(lay.free), bool(o.R_per_maneuver), maneuver_free=lay.free,
+                      decoupling=not all(c.is_coupled for c, _ in sched))
     theta0 = np.concatenate([np.array([values[n] for n in free], dtype=np.float64), lay.start])
     tr, z0 = make_transform(model, free, theta0, lay.scale, lay.free)
     if o.jacobian == "structured":

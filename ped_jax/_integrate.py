@@ -22,6 +22,9 @@ OVERFLOW = 1e30  # |x| beyond this times the state's own scale is overflow, what
 CAUSES = ("", "its equation returned NaN or inf", "overflow", "past its state limit",
           "ran away from its measurement", "the model outputs are not finite")
 NONFINITE, OVERFLOWED, LIMIT, RUNAWAY, OUTPUTS = 1, 2, 3, 4, 5
+UNNAMED = -2
+"""Divergence.state of a state divergence not yet named (see :func:`integrate`'s ``diagnose``);
+-1 is the model outputs."""
 
 
 class Divergence(eqx.Module):
@@ -128,6 +131,7 @@ def integrate(
     method: str = "rk4",
     freeze: bool = True,
     overflow=OVERFLOW,
+    diagnose: bool = True,
 ) -> tuple[Float[Array, "N nx"], Divergence]:
     """Integrate ``x' = f(x, y, u)`` over the samples.
 
@@ -136,43 +140,65 @@ def integrate(
     with its cause; a non-finite step names the state whose equation produced it
     first (the earliest RK stage with a non-finite slope).  The state freezes at a
     non-finite value or overflow always, and at any violation when ``freeze`` is set.
+
+    Without ``diagnose`` only whether and where are reported (state :data:`UNNAMED`,
+    cause 0): the estimation loop's program then holds the model's equations once, and
+    :func:`diagnose_step` names the state and cause afterwards, by the same step.
     """
     if method not in METHODS:
         raise ValueError(f"integrator: {method!r} is not one of {METHODS}")
 
     U, Y = jnp.asarray(U), jnp.asarray(Y)
 
-    def violations(x_new, ks, y1):
-        finite_k = jnp.isfinite(jnp.stack(ks))  # (stages, nx)
-        nonfinite = ~jnp.all(finite_k) | ~jnp.all(jnp.isfinite(x_new))
-        over = jnp.abs(x_new) > overflow
-        return finite_k, nonfinite, over, jnp.abs(x_new) / limits, jnp.abs(x_new - y1) / runaway
-
     # The scan carries only whether and where: the state and cause of the first
-    # violation follow from re-taking that one step after the scan.
-    def body(carry, xs):
+    # violation follow from re-taking that one step (diagnose_step).
+    # The samples are read in the step (U[k], U[k + 1]), not sliced into the scan's inputs
+    # beforehand: the step's fused code reads them, where slices would each be a copy.
+    def body(carry, k):
         x, diverged, sample, frozen = carry
-        k, u0, u1, y0, y1 = xs
-        x_new, ks = integrator_step(method, f, x, h, u0, u1, y0, y1, slopes=True)
-        _, nonfinite, over, past, away = violations(x_new, ks, y1)
-        hard = nonfinite | jnp.any(over)
-        bad = hard | jnp.any(past > 1.0) | jnp.any(away > 1.0)
+        u0, u1, y0, y1 = U[k], U[k + 1], Y[k], Y[k + 1]
+        x_new = integrator_step(method, f, x, h, u0, u1, y0, y1)
+        # A non-finite slope makes x_new non-finite (its weights are not 0), so x_new tells;
+        # the limits compare without dividing: |x| > l is |x| / l > 1 for l > 0.
+        a = jnp.abs(x_new)
+        hard = ~jnp.all(jnp.isfinite(x_new)) | jnp.any(a > overflow)
+        bad = hard | jnp.any(a > limits) | jnp.any(jnp.abs(x_new - y1) > runaway)
         sample = jnp.where(bad & ~diverged, k + 1, sample)
         frozen = frozen | hard | (bad & freeze)
         x_out = jnp.where(frozen, x, x_new)
         return (x_out, diverged | bad, sample, frozen), x_out
 
-    init = (x0, jnp.array(False), jnp.array(0), jnp.array(False))
-    xs = (jnp.arange(U.shape[0] - 1), U[:-1], U[1:], Y[:-1], Y[1:])
-    (_, diverged, sample, _), X = jax.lax.scan(body, init, xs)
+    # The flags start as values of x0 (always False and 0), so that under vmap they are batched
+    # from the start, as they become: the scan's batching then needs no second pass of its body.
+    no = jnp.isnan(x0[0]) & False
+    init = (x0, no, jnp.where(no, 1, 0), no)
+    (_, diverged, sample, _), X = jax.lax.scan(body, init, jnp.arange(U.shape[0] - 1))
     X = jnp.concatenate([x0[None], X])
-    k = jnp.maximum(sample - 1, 0)  # the first violation's step starts where nothing was frozen yet
+    if not diagnose:
+        return X, Divergence(diverged, sample, jnp.where(diverged, UNNAMED, -1), jnp.array(0))
+    state, cause = diagnose_step(f, X, U, Y, h, sample, limits, runaway, method, overflow)
+    return X, Divergence(diverged, sample, jnp.where(diverged, state, -1), jnp.where(diverged, cause, 0))
+
+
+def _violations(x_new, ks, y1, overflow, limits, runaway):
+    finite_k = jnp.isfinite(jnp.stack(ks))  # (stages, nx)
+    nonfinite = ~jnp.all(finite_k) | ~jnp.all(jnp.isfinite(x_new))
+    over = jnp.abs(x_new) > overflow
+    return finite_k, nonfinite, over, jnp.abs(x_new) / limits, jnp.abs(x_new - y1) / runaway
+
+
+def diagnose_step(f: Callable, X, U, Y, h, sample, limits, runaway, method: str = "rk4", overflow=OVERFLOW):
+    """The state and cause of the violation at ``sample``: its step, re-taken from X[sample - 1].
+
+    Nothing was frozen before the first violation, so that step starts where the
+    integration's did (whether it froze later or not).
+    """
+    k = jnp.maximum(sample - 1, 0)
     x_new, ks = integrator_step(method, f, X[k], h, U[k], U[k + 1], Y[k], Y[k + 1], slopes=True)
-    finite_k, nonfinite, over, past, away = violations(x_new, ks, Y[k + 1])
+    finite_k, nonfinite, over, past, away = _violations(x_new, ks, Y[k + 1], overflow, limits, runaway)
     bad_k = ~finite_k
     ratio = jnp.where(over | ~jnp.isfinite(x_new), jnp.inf, jnp.maximum(past, away))
     culprit = jnp.argmax(bad_k[jnp.argmax(jnp.any(bad_k, axis=1))])
     state = jnp.where(jnp.any(bad_k), culprit, jnp.argmax(ratio))
     cause = jnp.select([nonfinite, jnp.any(over), past[state] > 1.0], [NONFINITE, OVERFLOWED, LIMIT], RUNAWAY)
-    div = Divergence(diverged, sample, jnp.where(diverged, state, -1), jnp.where(diverged, cause, 0))
-    return X, div
+    return state, cause

@@ -20,8 +20,8 @@ def errors_and_jacobian(problem: Problem, KO, theta, fixed, data, plain=None):
     if problem.jacobian == "structured":
         return structured_errors_and_jacobian(problem, KO, theta, fixed, data, plain)
 
-    def f(th):
-        es, divs = residuals(problem, KO, th, fixed, data, plain)
+    def f(th):  # a diverged state is named afterwards, outside the Jacobian's program
+        es, divs = residuals(problem, KO, th, fixed, data, plain, diagnose=False)
         return es, (es, divs)
 
     Js, (es, divs) = jax.jacfwd(f, has_aux=True)(theta)

@@ -22,7 +22,7 @@ import lineax as lx
 import optimistix as optx
 
 from ._jacobian import errors_and_jacobian
-from ._problem import Problem, Transform, noise_covariance, weighted, weighted_jacobian, weighting
+from ._problem import Problem, Transform, diag_of, noise_covariance, weighted, weighted_jacobian, weighting
 from ._status import CONVERGED, DIVERGED, MAX_ITERATIONS, SINGULAR
 from ._types import Array, Bool, Float, Int
 
@@ -72,12 +72,30 @@ class History(eqx.Module):
 
 
 class Divergences(eqx.Module):
-    """Per maneuver: diverged, first divergent sample, state (-1: an output), cause."""
+    """Per maneuver: diverged, first divergent sample, state (-1: an output; UNNAMED: a state
+    that :func:`ped_jax._simulate.name_divergence` names afterwards), cause; and the
+    parameters θ of the evaluation that diverged."""
 
     maneuver: Bool[Array, " M"]
     sample: Int[Array, " M"]
     state: Int[Array, " M"]
     cause: Int[Array, " M"]
+    theta: Float[Array, " n"]
+
+
+def strong(tree):
+    """``tree`` with no weakly typed arrays (``jnp.array(0)``, ``jnp.full(n, jnp.nan)`` are weak).
+
+    A loop's carry that starts weak and comes back strong is traced twice (JAX joins the
+    types and traces again), and a batch's next round, fed the strong one, compiles its
+    program again: 2.4 s of tracing and 6 s of compiling, for nothing."""
+    return jax.tree_util.tree_map(lambda a: jax.lax.convert_element_type(a, a.dtype), tree)
+
+
+def no_divergences(lead: tuple, M: int, n: int) -> Divergences:
+    """Divergences of shape ``lead`` + (M,) (θ: ``lead`` + (n,)) with none diverged."""
+    return Divergences(jnp.zeros(lead + (M,), bool), jnp.zeros(lead + (M,), int), jnp.full(lead + (M,), -1, int),
+                       jnp.zeros(lead + (M,), int), jnp.full(lead + (n,), jnp.nan))
 
 
 class StageState(eqx.Module):
@@ -104,21 +122,32 @@ def log_det(R):
     ln det R = 2 Σ ln d_i + 2 Σ ln L_ii (L the Cholesky factor of C), so that
     outputs of 1e-100 or 1e100 do not under- or overflow as det R itself would.
     """
-    d = jnp.sqrt(jnp.diagonal(R))
+    d = jnp.sqrt(diag_of(R))
     L = jnp.linalg.cholesky(R / (d[:, None] * d[None, :]))
-    return 2.0 * jnp.sum(jnp.log(d)) + 2.0 * jnp.sum(jnp.log(jnp.diagonal(L)))
+    return 2.0 * jnp.sum(jnp.log(d)) + 2.0 * jnp.sum(jnp.log(diag_of(L)))
 
 
-def ml_cost(es, W, R):
-    """Negative log-likelihood Σ_m [1/2 Σ eᵀR⁻¹e + N_m/2 ln det R_m] (without 2π)."""
-    r = weighted(es, W)
-    return 0.5 * jnp.sum(r * r) + 0.5 * sum(e.shape[0] * log_det(R[m]) for m, e in enumerate(es))
+def log_dets(problem: Problem, R):
+    """ln det R_m of each maneuver's R (M,): once for a common R; for a diagonal R the
+    correlation matrix is I, so only the first term of :func:`log_det` remains."""
+    Rs = R if problem.R_per_maneuver else R[:1]
+    if problem.covariance == "diagonal":
+        ld = 2.0 * jnp.sum(jnp.log(jnp.sqrt(diag_of(Rs))), axis=-1)
+    else:
+        ld = jnp.stack([log_det(r) for r in Rs])
+    return jnp.broadcast_to(ld, (R.shape[0],))
 
 
-def mean_det(es, R):
-    """det R; per maneuver, the sample-weighted geometric mean of the det R_m."""
+def ml_cost(es, r, ld):
+    """Negative log-likelihood Σ_m [1/2 Σ eᵀR⁻¹e + N_m/2 ln det R_m] (without 2π); ``r``: the
+    weighted residuals, ``ld``: the ln det R_m."""
+    return 0.5 * jnp.sum(r * r) + 0.5 * sum(e.shape[0] * ld[m] for m, e in enumerate(es))
+
+
+def mean_det(es, ld):
+    """det R; per maneuver, the sample-weighted geometric mean of the det R_m (``ld``: their logs)."""
     N = sum(e.shape[0] for e in es)
-    return jnp.exp(sum(e.shape[0] * log_det(R[m]) for m, e in enumerate(es)) / N)
+    return jnp.exp(sum(e.shape[0] * ld[m] for m, e in enumerate(es)) / N)
 
 
 def _compressed(r, J):
@@ -156,8 +185,8 @@ class Stage(eqx.Module):
     """In a batch: every lane is coupled, so the plain equations serve (see simulate_data)."""
 
     def evaluate(self, KO, z):
-        """At z, by one simulation: output errors, divergences, R, W, the cost, the weighted
-        residuals r, and their Jacobians in θ and in z."""
+        """At z, by one simulation: output errors, divergences, R, W, the ln det R_m, the cost,
+        the weighted residuals r, and their Jacobians in θ and in z."""
         problem, tr = self.problem, self.tr
         es, divs, Js = errors_and_jacobian(problem, KO, tr.theta(problem.kinds, z), self.fixed, self.data,
                                            self.plain)
@@ -165,7 +194,8 @@ class Stage(eqx.Module):
         W = weighting(problem, R)
         J_theta = weighted_jacobian(Js, W, diagonal=problem.covariance == "diagonal")
         J_z = jnp.where(jnp.isfinite(J_theta), J_theta, 0.0) * tr.slope(problem.kinds, z)[None, :]
-        return es, divs, R, W, ml_cost(es, W, R), weighted(es, W), J_theta, J_z
+        ld, r = log_dets(problem, R), weighted(es, W)
+        return es, divs, R, W, ld, ml_cost(es, r, ld), r, J_theta, J_z
 
     def _solver(self, z0):
         """The optimistix solver, its state's arrays at z0 and the static rest."""
@@ -189,14 +219,14 @@ class Stage(eqx.Module):
         M, ny, n = len(self.data), self.floor.shape[0], z0.shape[0]
         n_res = sum(d.Z.size for d in self.data)
         J_acc = None if self.solver_name == "gauss-newton" else jnp.full((n_res, n), jnp.nan)
-        return StageState(
+        return strong(StageState(
             z=z0, solver=self._carried(dyn0), e_acc=[jnp.zeros(d.Z.shape) for d in self.data], J_acc=J_acc,
             e_start=[jnp.zeros(d.Z.shape) for d in self.data],
             R=jnp.broadcast_to(jnp.eye(ny), (M, ny, ny)), k=jnp.array(0), n_acc=jnp.array(0),
             base=history.rows, done=jnp.array(False), status=jnp.array(MAX_ITERATIONS),
-            div=Divergences(jnp.zeros(M, bool), jnp.zeros(M, int), jnp.full(M, -1, int), jnp.zeros(M, int)),
+            div=no_divergences((), M, n),
             history=history,
-        )
+        ))
 
     def iterate(self, c: StageState, s, KO, n_iter):
         """One pass of stage ``s`` (coupling KO, at most n_iter iterations): one simulation
@@ -214,7 +244,7 @@ class Stage(eqx.Module):
         H = c.history.cost.shape[0]
 
         y_eval = c_solver.y_eval
-        es, divs, R, W, cost, r, J_theta, J = self.evaluate(KO, y_eval)
+        es, divs, R, W, ld, cost, r, J_theta, J = self.evaluate(KO, y_eval)
         # The solver's f_info at the last accepted point, rebuilt rather than carried: its
         # residual re-weighted under this R, so that LM compares costs under one R; its
         # Jacobian read by LM only, whose descent state holds the same one (GN: zeros).
@@ -245,7 +275,7 @@ class Stage(eqx.Module):
         i = c.base + c.n_acc
         prev = jnp.maximum(i - 1, 0)
         step_norm = jnp.where(first, 0.0, jnp.linalg.norm(theta - h.theta[prev]))
-        det_R = mean_det(es, R)
+        det_R = mean_det(es, ld)
         dtheta = (jnp.max(jnp.abs(theta - h.theta[prev]) / jnp.maximum(jnp.abs(theta), 1e-300))
                   if theta.shape[0] else 0.0)
         converged = accept & ~first & (
@@ -275,7 +305,7 @@ class Stage(eqx.Module):
             done=failed | converged | nonfinite | out_of_steps, status=status,
             div=Divergences(pick(div_m, c.div.maneuver), pick(jnp.stack([d.sample for d in divs]), c.div.sample),
                             pick(jnp.stack([d.state for d in divs]), c.div.state),
-                            pick(jnp.stack([d.cause for d in divs]), c.div.cause)),
+                            pick(jnp.stack([d.cause for d in divs]), c.div.cause), pick(theta, c.div.theta)),
             history=history,
         ), (J_theta if is_gn else J_acc)
 

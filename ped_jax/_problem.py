@@ -75,6 +75,9 @@ class Problem:
     maneuver_free: tuple[str, ...] = dataclasses.field(default=(), compare=False, hash=False)
     hold_trigonometry: bool = False
     """A batch on CPU: sines and cosines once per value in the Jacobian (:mod:`ped_jax._hold`)."""
+    decoupling: bool = True
+    """Some stage of the schedule decouples: the program takes KO as data.  Without, every
+    stage is coupled and the program holds the plain equations only (KO is not read)."""
 
     @property
     def n_free(self) -> int:
@@ -119,16 +122,15 @@ class Transform(eqx.Module):
     scale: Float[Array, " n"]
 
     def theta(self, kinds: tuple[int, ...], z):
-        out = []
-        for i, k in enumerate(kinds):
-            lo, hi, s, zi = self.lo[i], self.hi[i], self.scale[i], z[i]
-            out.append(
-                s * zi if k == _FREE
-                else lo + (hi - lo) * jax.nn.sigmoid(zi) if k == _BOTH
-                else lo + jnp.exp(zi) if k == _LOWER
-                else hi - jnp.exp(zi)
-            )
-        return jnp.stack(out) if out else jnp.zeros((0,))
+        k = np.asarray(kinds, dtype=int).reshape(-1)
+        free = self.scale * z
+        if np.all(k == _FREE):
+            return free
+        # Element-wise selects: the forms of the other kinds (inf or NaN there, with infinite
+        # bounds) are computed and dropped; a select passes neither value nor tangent on.
+        lo, hi, e = self.lo, self.hi, jnp.exp(z)
+        return jnp.select([k == _BOTH, k == _LOWER, k == _UPPER],
+                          [lo + (hi - lo) * jax.nn.sigmoid(z), lo + e, hi - e], free)
 
     def slope(self, kinds: tuple[int, ...], z):
         """dθ/dz: the transform is element-wise, so its Jacobian is this diagonal."""
@@ -292,7 +294,7 @@ def check_coupling(model: Model, maneuvers: Sequence[Maneuver], coupling: Coupli
 
 # -- simulation and residuals ------------------------------------------------------
 def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True, theta=None, plain=None,
-                  hold=False):
+                  hold=False, diagnose=True):
     """States, model outputs and divergence of one maneuver.
 
     ``KO`` is the coupling as a (n_states, n_states) array, or None (coupled).
@@ -303,7 +305,13 @@ def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True
     under vmap a cond on each lane's own KO would run both branches on every lane, so the
     batch passes one flag that holds for all its lanes (:func:`ped_jax._rounds._coupled_round`).
     ``hold``: the equations' sines and cosines once per value (:mod:`ped_jax._hold`; batches on CPU).
+    Without ``diagnose`` a diverged state is not named (see :func:`ped_jax._integrate.integrate`).
+    ``p``: the parameter dict, or a function () -> dict, called in the integration step: the
+    parameters then enter the step as one vector, picked apart in its fused code, instead of
+    each being sliced out by a kernel of its own before the scan.
     """
+    params = p if callable(p) else lambda: p
+    p = params()
     x0, out_bias, state_bias = d.pick(jnp.zeros(0) if theta is None else theta)
     derivative, output_fn = model.derivative, model.output_fn
     if hold:
@@ -311,9 +319,9 @@ def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True
 
     def run(ko):
         def f(x, y, u):
-            return derivative(x, y, u, p, ko) + state_bias
+            return derivative(x, y, u, params(), ko) + state_bias
 
-        return integrate(f, x0, d.U, d.Y, d.h, d.limits, d.runaway, method, freeze, d.overflow)
+        return integrate(f, x0, d.U, d.Y, d.h, d.limits, d.runaway, method, freeze, d.overflow, diagnose)
 
     if KO is None:
         X, div = run(None)
@@ -334,14 +342,17 @@ def simulate_data(model: Model, KO, method: str, d: ManeuverData, p, freeze=True
     return X, jnp.where(jnp.isfinite(Yhat), Yhat, 0.0), div
 
 
-def residuals(problem: Problem, KO, theta, fixed_values, data, plain=None):
-    """Output errors e = z - y_hat per maneuver, and their divergences (``plain``: see
-    :func:`simulate_data`)."""
-    p = param_dict(problem, theta, fixed_values)
+def residuals(problem: Problem, KO, theta, fixed_values, data, plain=None, diagnose=True):
+    """Output errors e = z - y_hat per maneuver, and their divergences (``plain``, ``diagnose``:
+    see :func:`simulate_data`).  A problem without decoupling ignores KO."""
+    def p():
+        return param_dict(problem, theta, fixed_values)
+
+    KO = KO if problem.decoupling else None
     es, divs = [], []
     for d in data:
         _, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta, plain=plain,
-                                     hold=problem.hold_trigonometry)
+                                     hold=problem.hold_trigonometry, diagnose=diagnose)
         es.append(d.Z - Yhat)
         divs.append(div)
     return es, divs
@@ -353,21 +364,34 @@ def noise_covariance(problem: Problem, es, floor):
     Returns one R per maneuver, stacked (M, ny, ny); a common R is repeated.
     """
 
+    eye = jnp.eye(floor.shape[0])
+
     def cov(E):
         R = E.T @ E / E.shape[0]
         if problem.covariance == "diagonal":
-            return jnp.diag(jnp.maximum(jnp.diag(R), floor))
-        return R + jnp.diag(jnp.maximum(floor - jnp.diag(R), 0.0))
+            return jnp.maximum(diag_of(R), floor)[:, None] * eye
+        return R + jnp.maximum(floor - diag_of(R), 0.0)[:, None] * eye
 
     if problem.R_per_maneuver:
         return jnp.stack([cov(e) for e in es])
     return jnp.broadcast_to(cov(jnp.concatenate(es)), (len(es),) + (floor.shape[0],) * 2)
 
 
+def diag_of(A):
+    """The diagonal of each matrix in A (..., n, n), as a masked sum: exact for finite
+    entries, and a smaller program than ``jnp.diagonal``'s gather."""
+    return jnp.sum(A * _eye(A), axis=-1)
+
+
+def _eye(A):
+    """The identity of A's trailing (n, n), with A's rank (no implicit rank promotion)."""
+    return jnp.eye(A.shape[-1]).reshape((1,) * (A.ndim - 2) + A.shape[-2:])
+
+
 def weighting(problem: Problem, R):
     """W with W^T W = R^-1 for each maneuver: residuals are weighted as e @ W.T."""
     if problem.covariance == "diagonal":
-        return jax.vmap(lambda r: jnp.diag(1.0 / jnp.sqrt(jnp.diag(r))))(R)
+        return (1.0 / jnp.sqrt(diag_of(R)))[..., None] * _eye(R)
     L = jnp.linalg.cholesky(R)
     eye = jnp.eye(R.shape[-1])
     return jax.vmap(lambda l: jax.scipy.linalg.solve_triangular(l, eye, lower=True))(L)
@@ -388,7 +412,7 @@ def weighted_jacobian(Js, W, diagonal: bool = False):
     """The Jacobian of :func:`weighted` from each maneuver's de/dθ, shaped (N_m, ny, n);
     ``diagonal``: W is diagonal (a diagonal R), so each output's rows are only scaled."""
     if diagonal:
-        return jnp.concatenate([(J * jnp.diagonal(W[m])[None, :, None]).reshape(-1, J.shape[-1])
+        return jnp.concatenate([(J * diag_of(W[m])[None, :, None]).reshape(-1, J.shape[-1])
                                 for m, J in enumerate(Js)])
     return jnp.concatenate([
         jnp.einsum("jy,nyk->njk", W[m], J).reshape(-1, J.shape[-1]) for m, J in enumerate(Js)

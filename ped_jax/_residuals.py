@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import jax.numpy as jnp
 import numpy as np
 
 WHITENESS_LAG_S = 1.0  # the residual autocorrelation is reported up to this lag
@@ -42,8 +41,11 @@ def coloured_information(J, r, shapes):
     matrix; zero-padded to L ≥ 2N samples it is circulant and diagonal in
     Fourier space: with ĝ(ω) = Ĵ(ω)ᴴ r̂(ω) (an n-vector per frequency),
     B = (1/(N L)) Σ_ω Re ĝ(ω) ĝ(ω)ᴴ: O(n N log N) instead of O(n² N²).
+
+    It runs once per estimation, after the iterations, on the host (NumPy).
     """
-    out, start = 0.0, 0
+    J, r = np.asarray(J), np.asarray(r)
+    out, start = np.zeros((J.shape[1], J.shape[1])), 0
     n = J.shape[1]
     for N, ny in shapes:
         size = N * ny
@@ -51,12 +53,13 @@ def coloured_information(J, r, shapes):
         rm = r[start:start + size].reshape(N, ny)
         start += size
         L = 1 << int(math.ceil(math.log2(2 * N)))
-        Jh = jnp.fft.rfft(Jm, n=L, axis=0)  # (F, ny, n)
-        rh = jnp.fft.rfft(rm, n=L, axis=0)  # (F, ny)
-        g = jnp.einsum("fyk,fy->fk", jnp.conj(Jh), rh)
+        Jh = np.fft.rfft(Jm, n=L, axis=0)  # (F, ny, n)
+        rh = np.fft.rfft(rm, n=L, axis=0)  # (F, ny)
+        g = np.einsum("fyk,fy->fk", np.conj(Jh), rh)
         # rfft keeps the non-negative frequencies: the others are conjugates (weight 2).
-        w = jnp.full(Jh.shape[0], 2.0).at[0].set(1.0).at[-1].set(1.0)
-        out = out + jnp.real(jnp.einsum("f,fk,fl->kl", w, g, jnp.conj(g))) / (N * L)
+        w = np.full(Jh.shape[0], 2.0)
+        w[0] = w[-1] = 1.0
+        out = out + np.real(np.einsum("f,fk,fl->kl", w, g, np.conj(g))) / (N * L)
     return out
 
 
@@ -64,6 +67,28 @@ def sandwich(cov, B):
     """M⁻¹ B M⁻¹, symmetrised (``cov`` = M⁻¹)."""
     C = cov @ B @ cov
     return 0.5 * (C + C.T)
+
+
+def covariance(M) -> np.ndarray:
+    """The classical Cramér-Rao covariance M⁻¹, by a Cholesky factor of the scaled M (NumPy).
+
+    M is scaled to a unit diagonal first (D⁻¹ M D⁻¹, D = √diag M), so that parameters of
+    very different sizes do not spoil the factor.  All NaN where M is not positive
+    definite (a zero diagonal entry included) or not finite.
+    """
+    M = np.asarray(M, dtype=np.float64)
+    n = M.shape[0]
+    if not np.all(np.isfinite(M)):
+        return np.full((n, n), np.nan)
+    d = np.sqrt(np.maximum(np.diag(M), 0.0))
+    s = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
+    try:
+        L = np.linalg.cholesky(M * s[:, None] * s[None, :])
+    except np.linalg.LinAlgError:
+        return np.full((n, n), np.nan)
+    L_inv = np.linalg.solve(L, np.eye(n))
+    inv = L_inv.T @ L_inv
+    return inv * (s[:, None] * s[None, :])
 
 
 @dataclasses.dataclass(frozen=True)

@@ -18,7 +18,6 @@ two, so a bounded number of programs is compiled: one per lane bucket.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import os
 
 import equinox as eqx
@@ -27,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
+from ._compile import program
 from ._solve import TRACES, Progress, advance, begin, finish, make_stage
 
 PASSES_PER_ROUND = 2
@@ -76,7 +76,7 @@ def _coupled_round(schedule, member, fresh, lanes: Progress):
 
 # The programs are jax.jit, not eqx.filter_jit, which waits for its result: the host works
 # on (the last round's results, the next round's lanes) while a program runs.
-@jax.jit
+@program(jit=jax.jit)
 def _begin(st: Static, pool: Pool, member) -> Progress:
     """Every lane's estimation before its first pass (a lane with no member is finished)."""
     TRACES["solve_batch"] += 1
@@ -89,7 +89,7 @@ def _begin(st: Static, pool: Pool, member) -> Progress:
     return jax.vmap(one)(member)
 
 
-@jax.jit
+@program(jit=jax.jit)
 def _advance(st: Static, pool: Pool, member, fresh, lanes: Progress, budget) -> Progress:
     """Start the fresh lanes' members, then up to ``budget`` passes on every unfinished lane."""
     TRACES["solve_batch"] += 1
@@ -104,7 +104,7 @@ def _advance(st: Static, pool: Pool, member, fresh, lanes: Progress, budget) -> 
     return jax.vmap(one)(member, fresh, lanes)
 
 
-@jax.jit
+@program(jit=jax.jit)
 def _finish(st: Static, pool: Pool, member, sub: Progress):
     """The solutions of the members ``member``, whose finished estimations are ``sub``."""
     TRACES["solve_batch"] += 1
@@ -116,7 +116,7 @@ def _finish(st: Static, pool: Pool, member, sub: Progress):
     return jax.vmap(one)(member, sub)
 
 
-@functools.partial(jax.jit, static_argnames="mesh")
+@program(jit=jax.jit, static_argnames="mesh")
 def _gather(lanes: Progress, slots, mesh=None) -> Progress:
     """The lanes ``slots``; with a mesh, ``slots`` are each device's own (local) lane indices, and
     each device gathers from its own lanes: no lane's estimation moves between devices (or hosts)."""
@@ -142,8 +142,8 @@ class Placement:
         return len(self.devices)
 
     def _put(self, tree, spec):
-        if self.mesh is None:
-            return jax.tree_util.tree_map(jnp.asarray, tree)
+        if self.mesh is None:  # device_put: jnp.asarray compiles a small program per shape
+            return jax.device_put(tree)
         sharding = NamedSharding(self.mesh, spec)
 
         def put(a):
@@ -179,7 +179,7 @@ class Placement:
         return jax.tree_util.tree_unflatten(treedef, out)
 
 
-@jax.jit
+@program(jit=jax.jit)
 def _packed(leaves):
     """Every leaf's bytes, lane by lane: (lanes, total bytes) uint8."""
     def as_bytes(a):
@@ -297,7 +297,7 @@ def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placeme
     progress = _begin(st, pool, placement.per_lane(member))
     fresh = np.zeros(B, bool)
     start = np.zeros(B, np.int64)  # each lane's pass count at the round's start
-    budget = jnp.asarray(passes_per_round if passes_per_round else 2 ** 30)
+    budget = np.int64(passes_per_round if passes_per_round else 2 ** 30)
     finished_before: list = []  # the solutions dispatched after the last round, handed over while this one runs
     while (member >= 0).any():
         progress = _advance(st, pool, placement.per_lane(member), placement.per_lane(fresh), progress, budget)

@@ -27,8 +27,8 @@ from ._integrate import integrate
 from ._jacobian import errors_and_jacobian_z
 from ._problem import param_dict, residuals, simulate_data, weighted, weighted_jacobian
 
-__all__ = ["Prepared", "estimate_batch_rounds", "fem_functions", "functions", "hold_trigonometry", "integrate",
-           "prepare_problem", "trace_counts"]
+__all__ = ["Prepared", "bare_jacobian", "estimate_batch_rounds", "estimation_program", "fem_functions", "functions",
+           "hold_trigonometry", "integrate", "prepare_problem", "trace_counts"]
 
 _DEFAULTS = dict(start=None, fixed=(), schedule=None, method="gauss-newton", covariance="diagonal",
                  integrator="rk4", max_iterations=20, rtol=1e-6, divergence_factor=10.0,
@@ -65,7 +65,8 @@ class Prepared:
 
     def errors(self, coupling, z=None):
         """Output errors and divergences per maneuver at z (default: the start)."""
-        return residuals(self.problem, self.KO(coupling), self.theta(z), self.setup.fixed_values, self.data)
+        return residuals(self._with(self.problem.jacobian), self.KO(coupling), self.theta(z),
+                         self.setup.fixed_values, self.data)
 
     def weighted_residual(self, coupling, z=None, W=None):
         return weighted(self.errors(coupling, z)[0], self._W(W))
@@ -73,7 +74,7 @@ class Prepared:
     def jacobian(self, coupling, z=None, W=None, jacobian: str | None = None, hold: bool = False):
         """Weighted residuals and their Jacobian in z, as the OEM iteration forms them
         (``hold``: as a batch on CPU does, see :mod:`ped_jax._hold`)."""
-        problem = self.problem if jacobian is None else self._with(jacobian)
+        problem = self._with(self.problem.jacobian if jacobian is None else jacobian)
         problem = dataclasses.replace(problem, hold_trigonometry=True) if hold else problem
         z = self.z0 if z is None else z
         es, _, Js = errors_and_jacobian_z(problem, self.KO(coupling), z, self.setup.tr,
@@ -96,13 +97,38 @@ class Prepared:
         return jnp.broadcast_to(jnp.eye(ny), (len(self.data), ny, ny)) if W is None else W
 
     def _with(self, jacobian):
-        if jacobian == self.problem.jacobian:
-            return self.problem
+        """The problem with Jacobian ``jacobian``, taking any coupling (KO as data)."""
+        problem = dataclasses.replace(self.problem, decoupling=True)
+        if jacobian == problem.jacobian:
+            return problem
         if jacobian == "structured":
             from ._structured import make_sparsity
-            return dataclasses.replace(self.problem, jacobian="structured",
-                                       sparsity=make_sparsity(self.problem, self.data))
-        return dataclasses.replace(self.problem, jacobian="dense", sparsity=None)
+            return dataclasses.replace(problem, jacobian="structured", sparsity=make_sparsity(problem, self.data))
+        return dataclasses.replace(problem, jacobian="dense", sparsity=None)
+
+
+def bare_jacobian(prep: Prepared):
+    """``(jit(jacfwd(residual)), args)``: the coupled output errors' Jacobian in θ, through the
+    same RK4 scan, and nothing else: the yardstick for the size and compile time of the
+    estimation's program (benchmarks/compile_cost.py)."""
+    import jax
+
+    problem = dataclasses.replace(prep.problem, decoupling=False)
+
+    def residual(theta, fixed, data):
+        es, _ = residuals(problem, None, theta, fixed, data, diagnose=False)
+        return jnp.concatenate([e.ravel() for e in es])
+
+    theta = jnp.asarray([prep.setup.start[n] for n in problem.parameter_names])
+    return jax.jit(jax.jacfwd(residual)), (theta, prep.setup.fixed_values, prep.data)
+
+
+def estimation_program(prep: Prepared):
+    """``(program, args)``: the compiled estimation :func:`ped_jax.estimate` runs for ``prep``
+    (``program.lower(*args)`` gives its StableHLO)."""
+    s = prep.setup
+    return _solve.solve_jit, (s.problem, s.method, s.capacity, s.settings, s.schedule_data(), s.z0,
+                              s.fixed_values, s.tr, prep.data)
 
 
 def _options(kwargs) -> _Options:

@@ -5,16 +5,16 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping, Sequence
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._compile import program
 from ._coupling import Coupling, resolve_coupling
 from ._maneuver import Maneuver
 from ._model import Model
 from ._problem import (
-    Problem, check_coupling, check_method, describe_divergence, prepare, simulate_data,
+    Problem, check_coupling, check_method, describe_divergence, param_dict, prepare, simulate_data,
 )
 
 
@@ -52,13 +52,32 @@ def _idx(names, name, what):
         raise KeyError(f"{what} {name!r} not in {list(names)}") from None
 
 
-TRACES = {"simulate": 0}
+TRACES = {"simulate": 0, "name_divergence": 0}
 
 
-@eqx.filter_jit
+@program
 def _run(problem: Problem, KO, p, d):
     TRACES["simulate"] += 1
     return simulate_data(problem.model, KO, problem.method, d, p, freeze=False)
+
+
+@program
+def _named(problem: Problem, KO, theta, fixed, d):
+    TRACES["name_divergence"] += 1
+    _, _, div = simulate_data(problem.model, KO, problem.method, d, param_dict(problem, theta, fixed), theta=theta)
+    return div.state, div.cause
+
+
+def name_divergence(problem: Problem, KO, theta, fixed, d) -> tuple[int, int]:
+    """The state and cause of an estimation's divergence in maneuver ``d``, at the parameters
+    θ of the evaluation that diverged: the iterations record only whether and where.
+
+    The same simulation, again, with its first divergent step re-taken: a small program of
+    its own, compiled only when an estimation diverges, so that the model's equations stand
+    once in the iterations' program.
+    """
+    state, cause = _named(problem, KO, np.asarray(theta), np.asarray(fixed), d)
+    return int(state), int(cause)
 
 
 def simulate(

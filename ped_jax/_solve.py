@@ -3,8 +3,10 @@
 The coupling schedule is data: (padded) stages, each with its KO and iteration
 count, run one OEM pass at a time by one loop, so that an estimation can stop
 after any pass and go on later.  A stage whose simulation diverges falls back to
-the estimates of the stage before it; the later stages are skipped.  At the end
-the information matrix is formed at the kept stage's coupling and R.
+the estimates of the stage before it; the later stages are skipped.  The program
+returns the kept stage's weighted Jacobian and residuals; what runs once after the
+iterations (the information matrix, the CR bounds, the coloured-residual sandwich,
+naming a diverged state) is done on the host (:mod:`ped_jax._assemble`).
 """
 
 from __future__ import annotations
@@ -13,9 +15,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._oem import Divergences, History, Settings, Stage, StageState, covariance
+from ._compile import program
+from ._oem import Divergences, History, Settings, Stage, StageState, no_divergences, strong
 from ._problem import Problem, Transform, noise_covariance, weighted, weighting
-from ._residuals import coloured_information
 from ._status import DIVERGED, SINGULAR, SKIPPED
 from ._types import Array, Bool, Float, Int
 
@@ -34,7 +36,7 @@ class StageRecords(eqx.Module):
     status: Int[Array, " S"]
     iterations: Int[Array, " S"]
     R: Float[Array, "S M ny ny"]
-    div: Divergences
+    div: Divergences  # (S, M) per maneuver, θ (S, n)
 
 
 class Solution(eqx.Module):
@@ -42,10 +44,11 @@ class Solution(eqx.Module):
 
     theta: Float[Array, " n"]
     final: Int[Array, ""]
-    information: Float[Array, "n n"]
-    cov: Float[Array, "n n"]
-    coloured: Float[Array, "n n"]
-    """The middle matrix of the coloured-residual sandwich (:mod:`ped_jax._residuals`)."""
+    J: Float[Array, "n_res n"]
+    """The weighted Jacobian dr/dθ the last accepted iteration formed, at the kept stage's
+    coupling and R: the information matrix is JᵀJ (NaN without a usable stage)."""
+    r: Float[Array, " n_res"]
+    """The weighted residuals there, for the coloured-residual bounds."""
     R: Float[Array, "M ny ny"]
     residuals: list
     stages: StageRecords
@@ -89,12 +92,11 @@ def begin(stage: Stage, capacity: int, schedule: ScheduleData, z0) -> Progress:
                       jnp.full(capacity, jnp.nan), jnp.full(capacity, jnp.nan),
                       jnp.full(capacity, -1), jnp.array(0))
     records = StageRecords(jnp.full(S, SKIPPED), jnp.zeros(S, int), jnp.full((S, M, ny, ny), jnp.nan),
-                           Divergences(jnp.zeros((S, M), bool), jnp.zeros((S, M), int), jnp.full((S, M), -1, int),
-                                       jnp.zeros((S, M), int)))
+                           no_divergences((S,), M, n))
     n_res = sum(d.Z.size for d in stage.data)
-    return Progress(jnp.array(0), stage.start(z0, history), z0, jnp.array(-1), records,
-                    [jnp.zeros(d.Z.shape) for d in stage.data], jnp.full((M, ny, ny), jnp.nan),
-                    jnp.full((n_res, n), jnp.nan), jnp.array(0), jnp.array(False))
+    return strong(Progress(jnp.array(0), stage.start(z0, history), z0, jnp.array(-1), records,
+                           [jnp.zeros(d.Z.shape) for d in stage.data], jnp.full((M, ny, ny), jnp.nan),
+                           jnp.full((n_res, n), jnp.nan), jnp.array(0), jnp.array(False)))
 
 
 def _end_stage(stage: Stage, schedule: ScheduleData, p: Progress, st, J_acc) -> Progress:
@@ -134,17 +136,12 @@ def advance(stage: Stage, schedule: ScheduleData, p: Progress, budget=None) -> P
 
 
 def finish(stage: Stage, p: Progress) -> Solution:
-    """The solution of a finished estimation: the information matrix is the Jacobian the
-    last accepted iteration formed, at the kept stage's coupling and R."""
-    problem, data = stage.problem, stage.data
-    ok = p.final >= 0
-    J, es = p.J_kept, p.e_kept
-    information = jnp.where(ok, J.T @ J, jnp.nan)
-    R = jnp.where(ok, p.R_kept, noise_covariance(problem, es, stage.floor))
-    # The same Jacobian and the residuals there, weighted alike, for the coloured-residual bounds.
-    coloured = coloured_information(J, weighted(es, weighting(problem, R)), [d.Z.shape for d in data])
-    coloured = jnp.where(ok, coloured, jnp.nan)
-    return Solution(stage.tr.theta(problem.kinds, p.z), p.final, information, covariance(information), coloured,
+    """The solution of a finished estimation: the Jacobian the last accepted iteration
+    formed, at the kept stage's coupling and R, and the residuals there, weighted alike."""
+    problem = stage.problem
+    es = p.e_kept
+    R = jnp.where(p.final >= 0, p.R_kept, noise_covariance(problem, es, stage.floor))
+    return Solution(stage.tr.theta(problem.kinds, p.z), p.final, p.J_kept, weighted(es, weighting(problem, R)),
                     R, es, p.records, p.stage.history)
 
 
@@ -156,5 +153,5 @@ def solve(problem: Problem, method: str, capacity: int, settings: Settings, sche
     return finish(stage, advance(stage, schedule, begin(stage, capacity, schedule, z0)))
 
 
-solve_jit = eqx.filter_jit(solve)
+solve_jit = program(solve)
 

@@ -199,8 +199,8 @@ def _maneuver(problem, KO, theta, fixed, d, plain=None):
     def general():
         return _sensitivities(problem, KO, theta, fixed, d, X, div, jnp.eye(n), diagonal=False)
 
-    if plain is not None:  # a batch's lanes: a cond on each lane's KO would run both branches
-        S = general()
+    if KO is None or plain is not None:  # coupled only; or a batch's lanes, where a cond on
+        S = general()                    # each lane's KO would run both branches
     else:
         S = jax.lax.cond(jnp.all(KO == jnp.eye(KO.shape[0])), decoupled, general)
     dY = _output_jacobian(problem, theta, fixed, d, X, S)
@@ -211,6 +211,7 @@ def structured_errors_and_jacobian(problem: Problem, KO, theta, fixed, data, pla
     """Output errors, divergences and de/dθ per maneuver, by the forward sensitivity equations."""
     if problem.sparsity is None:
         raise ValueError("jacobian: 'structured' needs the problem's sparsity (set up by estimate)")
+    KO = KO if problem.decoupling else None
     out = [_maneuver(problem, KO, theta, fixed, d, plain) for d in data]
     es, divs, Js = (list(x) for x in zip(*out))
     return es, divs, Js

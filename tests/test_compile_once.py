@@ -23,12 +23,18 @@ def _traces():
     return trace_counts()["solve"]
 
 
-def test_every_schedule_and_coupling_shares_one_program(maneuver):
+def test_every_schedule_and_coupling_shares_one_of_two_programs(maneuver):
+    """A schedule that decouples anywhere takes KO as data; one that is coupled throughout
+    holds the plain equations only: two programs per model, each serving all its schedules."""
     model = H.unstable_model()
+    n = _traces()
     pj.estimate(model, maneuver, start=START, schedule=[("decoupled", 3)])
+    pj.estimate(model, maneuver, start=START, schedule=[("coupled", 3)])
+    assert _traces() <= n + 2
     n = _traces()
     schedules = [None, [("coupled", 5)], [("q decoupled", 6)], [("decoupled", 2), ("q decoupled", 4)],
-                 [("decoupled", 2), ("q decoupled", 2), ("coupled", 3)], [(pj.Coupling.decouple(model.states, "alpha"), 4)]]
+                 [("decoupled", 2), ("q decoupled", 2), ("coupled", 3)], [(pj.Coupling.decouple(model.states, "alpha"), 4)],
+                 [("coupled", 2), ("coupled", 4)]]
     for sched in schedules:
         r = pj.estimate(model, maneuver, start=START, schedule=sched)
         assert r.history.params["Ma"].size > 0

@@ -5,8 +5,6 @@ import json
 import math
 import re
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -78,11 +76,10 @@ def test_coloured_information_is_the_double_sum_over_all_lags():
                 k = i - j  # R(k) = (1/N) sum_t r_{t+k} r_t^T
                 Rk = sum(np.outer(rm[t + k], rm[t]) for t in range(max(0, -k), min(N, N - k))) / N
                 expected += Jm[i].T @ Rk @ Jm[j]
-    got = np.asarray(jax.jit(coloured_information, static_argnums=2)(jnp.asarray(J), jnp.asarray(r), tuple(shapes)))
+    got = coloured_information(J, r, shapes)  # on the host, after the iterations
     np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-12)
     cov = np.linalg.inv(J.T @ J)
-    np.testing.assert_allclose(np.asarray(sandwich(jnp.asarray(cov), jnp.asarray(got))), cov @ got @ cov,
-                               rtol=1e-10)
+    np.testing.assert_allclose(sandwich(cov, got), cov @ got @ cov, rtol=1e-10)
 
 
 def test_autocorrelation_and_whiteness_of_known_sequences():
