@@ -17,6 +17,13 @@ from ._integrate import integrator_step
 from ._model import Model
 
 
+def value_and_jacfwd(fn, x):
+    """fn(x) and its Jacobian from one forward pass, as :func:`jax.jacfwd` forms it (a jvp per
+    basis vector, vmapped), its value kept: the equations are traced once, not twice."""
+    pushfwd = lambda v: jax.jvp(fn, (x,), (v,))  # noqa: E731
+    return jax.vmap(pushfwd, out_axes=(None, -1))(jnp.eye(x.shape[0], dtype=x.dtype))
+
+
 def extended_innovations(model: Model, method: str, p, F, R, P0, x0, U, Z, h):
     """ν_k (N, ny), G_k = C_k P_k C_kᵀ + R (N, ny, ny), the largest diag(K_k C_k), and finiteness.
 
@@ -33,8 +40,8 @@ def extended_innovations(model: Model, method: str, p, F, R, P0, x0, U, Z, h):
     def body(carry, xs):
         x_pred, P = carry
         u0, u1, z = xs
-        C = jax.jacfwd(lambda x: jnp.asarray(model.output_fn(x, u0, p)))(x_pred)
-        nu = z - jnp.asarray(model.output_fn(x_pred, u0, p))
+        y, C = value_and_jacfwd(lambda x: jnp.asarray(model.output_fn(x, u0, p)), x_pred)
+        nu = z - y
         G = C @ P @ C.T + R
         G = 0.5 * (G + G.T)
         K = jnp.linalg.solve(G, C @ P).T
