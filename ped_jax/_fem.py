@@ -37,9 +37,8 @@ from ._fem_solve import (
 from ._fem_solve import MAX_ITERATIONS as MAX_ITERATIONS_CODE
 from ._filter_info import FilterInfo
 from ._model import Model
-from ._oem import covariance
 from ._problem import _FREE, _LOWER, Transform, make_transform, prepare, transform_kinds
-from ._residuals import diagnose
+from ._residuals import covariance, diagnose
 from ._results import EstimationResult, History, StageRecord
 from ._status import Status
 
@@ -358,7 +357,7 @@ def _result(model, ms, spec, tr, values, nus, flts, M, rows, it, status, why,
         keep = np.array([i for i, n in enumerate(spec.free) if n not in removed], dtype=int)
         if keep.size:  # the bounds of θ and F with R estimated too: the (θ, F) block of M⁻¹
             full = np.full(M.shape, np.nan)
-            full[np.ix_(keep, keep)] = np.asarray(covariance(M[np.ix_(keep, keep)]))
+            full[np.ix_(keep, keep)] = covariance(M[np.ix_(keep, keep)])
             cov = full[np.ix_(pub, pub)]
             ok = np.all(np.isfinite(cov))
             info = np.linalg.inv(cov) if ok else info
