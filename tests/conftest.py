@@ -18,12 +18,39 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 import pytest  # noqa: E402
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _release_compiled_programs():
-    """Each module's compiled programs are dropped after it (the persistent cache reloads shared ones).
+def _memory_maps() -> int:
+    try:
+        with open("/proc/self/maps", "rb") as fh:
+            return fh.read().count(b"\n")
+    except OSError:  # not Linux: no such limit to watch
+        return 0
 
-    A worker otherwise holds every program of its share of the suite: late in full runs a worker
-    aborted or segfaulted inside XLA (compiling, serialising, deserialising), six times in six runs.
+
+def _max_memory_maps() -> int:
+    try:
+        with open("/proc/sys/vm/max_map_count") as fh:
+            return int(fh.read())
+    except (OSError, ValueError):
+        return 0
+
+
+MAX_MAPS = _max_memory_maps()
+
+
+@pytest.fixture(autouse=True)
+def _release_compiled_programs_near_the_map_limit():
+    """Compiled programs are kept across tests, and dropped only when the process nears its limit
+    of memory mappings.
+
+    Why workers crashed late in full runs (aborts and segfaults inside XLA): every CPU executable
+    maps its code in regions of its own (an estimation's program 230-390 of them), and Linux allows
+    a process vm.max_map_count (65530) mappings.  A worker that had compiled a few hundred programs
+    reached it; LLVM's next allocation failed ("LLVM compilation error: Cannot allocate memory")
+    and the process died.  Reproduced by compiling 2100 small programs in one process: it died at
+    63549 mappings.  Dropping every program after each module avoided it, at the price of
+    recompiling (or reloading and re-tracing) what the next module shares; here they are dropped
+    only past half the limit.
     """
     yield
-    jax.clear_caches()
+    if MAX_MAPS and _memory_maps() > MAX_MAPS // 2:
+        jax.clear_caches()
