@@ -10,8 +10,9 @@ Here ``state_fn`` is traced once to a jaxpr.  Where it ends by stacking its rows
 (``jnp.stack``, ``jnp.array([...])``, a ``concatenate`` of pieces), row i needs only the
 equations behind its own piece: those are the ones evaluated at x̃ᵢ (:func:`needed`).
 The program then holds about one model, and computes exactly what the per-row calls
-compute after XLA's dead-code elimination.  A ``state_fn`` of any other form (``F @ x``,
-a nested ``jit`` returning the vector) is evaluated whole per row, as before.
+compute after XLA's dead-code elimination.  A ``state_fn`` wrapped whole in ``jax.jit`` or
+``jax.checkpoint`` is read inside the wrapper.  One of any other form (``F @ x``) is
+evaluated whole per row, as before.
 """
 
 from __future__ import annotations
@@ -47,6 +48,23 @@ def _row_pieces(jaxpr, nx: int):
     return None
 
 
+# Calls that only wrap a function (a ``jax.jit`` or ``jax.checkpoint`` around state_fn): their
+# body is the function, for forward-mode derivatives exactly (not custom_jvp: its rule counts).
+_TRANSPARENT = {"jit", "pjit", "checkpoint", "remat", "remat2", "closed_call", "core_call"}
+
+
+def _unwrapped(jaxpr, consts):
+    """The jaxpr inside a state_fn that is one transparent call of its whole arguments."""
+    while len(jaxpr.eqns) == 1:
+        (eqn,) = jaxpr.eqns
+        inner = eqn.params.get("jaxpr", eqn.params.get("call_jaxpr"))
+        if eqn.primitive.name not in _TRANSPARENT or inner is None or list(eqn.invars) != list(jaxpr.invars) \
+                or list(eqn.outvars) != list(jaxpr.outvars):
+            break
+        jaxpr, consts = (inner.jaxpr, inner.consts) if hasattr(inner, "consts") else (inner, [])
+    return jaxpr, consts
+
+
 def decoupled_rows(state_fn: Callable, x, y, u, p, KO):
     """``jnp.stack([state_fn(where(KO[i] > 0, x, y), u, p)[i] for i in rows])``, each row
     evaluating only the equations its own value needs."""
@@ -57,7 +75,8 @@ def decoupled_rows(state_fn: Callable, x, y, u, p, KO):
         return jnp.asarray(state_fn(x_, u_, jax.tree_util.tree_unflatten(tree, values)))
 
     closed = jax.make_jaxpr(flat)(x, u, *flat_p)
-    pieces = _row_pieces(closed.jaxpr, nx)
+    jaxpr, consts = _unwrapped(closed.jaxpr, closed.consts)
+    pieces = _row_pieces(jaxpr, nx)
     out = []
     for i in range(nx):
         mixed = jnp.where(KO[i] > 0, x, y)
@@ -65,7 +84,6 @@ def decoupled_rows(state_fn: Callable, x, y, u, p, KO):
             out.append(flat(mixed, u, *flat_p)[i])
             continue
         var, j = pieces[i]
-        (v,) = evaluate(closed.jaxpr, closed.consts, [mixed, u, *flat_p], outvars=[var],
-                        eqns=needed(closed.jaxpr, [var]))
+        (v,) = evaluate(jaxpr, consts, [mixed, u, *flat_p], outvars=[var], eqns=needed(jaxpr, [var]))
         out.append(jnp.asarray(v, x.dtype) if j is None else v[j])
     return jnp.stack(out)
