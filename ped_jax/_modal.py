@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._compile import program
 from ._maneuver import real_number
 
 QUANTITIES = ("real", "imag", "omega_n", "zeta", "period", "time_to_double", "time_to_half")
@@ -272,7 +273,7 @@ def _characteristics(s):
     return jnp.stack([sigma, omega, wn, -sigma / wn, 2 * jnp.pi / omega, _LN2 / sigma, -_LN2 / sigma])
 
 
-_jac_characteristics = jax.jit(jax.vmap(jax.jacfwd(_characteristics)))
+_jac_characteristics = program(jax.vmap(jax.jacfwd(_characteristics)), jit=jax.jit)
 
 
 def _modes(lam, dlam, cov, ill) -> list[tuple[Mode, list[int]]]:

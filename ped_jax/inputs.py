@@ -26,6 +26,7 @@ import numpy as np
 import optimistix as optx
 from jax.scipy.special import logsumexp
 
+from ._compile import program
 from ._maneuver import real_array, real_number
 
 __all__ = ["Multisine", "doublet", "multisine", "multistep", "multistep_211", "multistep_3211", "pulse",
@@ -270,7 +271,7 @@ def _minimise(phis, beta, bins, amp, n_grid):
     return jax.vmap(one)(phis)
 
 
-_minimise_jit = jax.jit(_minimise, static_argnums=4)
+_minimise_jit = program(_minimise, jit=jax.jit, static_argnums=4)
 
 
 def _optimise(k: np.ndarray, phi0: np.ndarray, N: int) -> np.ndarray:

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._compile import program
 from .._integrate import TABLEAUS, rk_step_looped
 from ..examples import multistep_3211
 from ._aero import SURFACES
@@ -176,7 +177,7 @@ class FlightRecord(eqx.Module):
         return ch.stack(SURFACES[:6])
 
 
-@eqx.filter_jit
+@program
 def _simulate(aircraft: Aircraft, tp: TrimPoint, maneuver: Maneuver3211):
     ns = maneuver.substeps
     h = maneuver.dt / ns

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._compile import program
 from ._aero import AeroData, aero_coefficients
 from ._trim import TrimPoint, default_aircraft
 
@@ -63,7 +64,7 @@ def linearisation_point(record_or_trim) -> dict[str, float]:
     return out
 
 
-@eqx.filter_jit
+@program
 def _jac(aero, z0):
     return jax.jacfwd(longitudinal_aero)(z0, aero)
 

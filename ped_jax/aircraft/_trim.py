@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._compile import program
 from ._aero import SURFACES, default_aero_data
 from ._airframe import Airframe, FlightPoint
 from ._atmosphere import isa
@@ -85,7 +86,7 @@ _NEWTON_ITERS = 12
 _KEEP = np.array([i for i in range(N_STATES) if i not in (8, 9, 10)])  # drop psi, x_n, y_e
 
 
-@eqx.filter_jit
+@program
 def _trim_jit(aircraft, fp):
     def newton(_, carry):
         z = carry[0]
@@ -129,7 +130,7 @@ LONG_STATES = ("u", "w", "q", "theta")
 _LONG_IDX = np.array([0, 2, 4, 7])
 
 
-@eqx.filter_jit
+@program
 def open_loop_jacobian(trim_point: TrimPoint, aircraft: Aircraft | None = None):
     """Open-loop longitudinal Jacobian d(u, w, q, theta)'/d(u, w, q, theta), surfaces and thrust
     frozen at trim, altitude frozen."""
@@ -147,7 +148,7 @@ def open_loop_jacobian(trim_point: TrimPoint, aircraft: Aircraft | None = None):
 _CL_IDX = np.array([i for i in range(N_STATES) if i not in (8, 9, 10, 11)])  # drop psi, x_n, y_e, h
 
 
-@eqx.filter_jit
+@program
 def closed_loop_jacobian(trim_point: TrimPoint, aircraft: Aircraft | None = None):
     """Closed-loop Jacobian over all states except psi, x_n, y_e (pure integrators) and h
     (atmosphere frozen at the flight point): 16 x 16."""

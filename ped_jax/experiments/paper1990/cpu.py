@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..._compile import program
 from ..._seam import functions, prepare_problem
 
 COUPLINGS = ("coupled", "decoupled")
@@ -47,7 +48,7 @@ def decoupling_cpu(model, maneuver, start, repeats: int = 7, batch: int = 20) ->
     W = jnp.broadcast_to(jnp.eye(ny), (len(prep.data), ny, ny))
     args = {c: (prep.z0, prep.KO(c), W, prep.setup.tr, prep.setup.fixed_values, prep.data)
             for c in COUPLINGS}
-    fns = {k: jax.jit(f[k]) for k in PARTS}
+    fns = {k: program(f[k], jit=jax.jit) for k in PARTS}
     compile_s = {}
     for k, fn in fns.items():
         compile_s[k] = _timed(fn, args["coupled"], 1)  # compiles: the coupling is data
