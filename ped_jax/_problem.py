@@ -47,6 +47,16 @@ class ManeuverData(eqx.Module):
 
         return at(self.x0, self.x0_idx), at(self.out_bias, self.out_bias_idx), at(self.state_bias, self.state_bias_idx)
 
+    def resolved(self, theta) -> ManeuverData:
+        """This maneuver with theta's values of its free initial states and biases filled in, as
+        fixed ones (NumPy, on the host): what :meth:`pick` gives, for a plain simulation."""
+        t = np.concatenate([np.asarray(theta, np.float64), np.zeros(1)])
+        cut = [(base, np.asarray(idx)) for base, idx in
+               ((self.x0, self.x0_idx), (self.out_bias, self.out_bias_idx), (self.state_bias, self.state_bias_idx))]
+        values = [np.where(idx >= 0, t[np.maximum(idx, 0)], np.asarray(base)) for base, idx in cut]
+        return eqx.tree_at(lambda d: (d.x0, d.out_bias, d.state_bias, d.x0_idx, d.out_bias_idx, d.state_bias_idx),
+                           self, (*values, *(np.full(idx.shape, -1) for _, idx in cut)))
+
 
 @dataclasses.dataclass(frozen=True)
 class Problem:

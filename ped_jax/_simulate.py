@@ -6,7 +6,6 @@ import dataclasses
 from collections.abc import Mapping, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ._compile import program
@@ -14,7 +13,7 @@ from ._coupling import Coupling, resolve_coupling
 from ._maneuver import Maneuver
 from ._model import Model
 from ._problem import (
-    Problem, check_coupling, check_method, describe_divergence, param_dict, prepare, simulate_data,
+    Problem, check_coupling, check_method, describe_divergence, prepare, simulate_data,
 )
 
 
@@ -52,7 +51,7 @@ def _idx(names, name, what):
         raise KeyError(f"{what} {name!r} not in {list(names)}") from None
 
 
-TRACES = {"simulate": 0, "name_divergence": 0}
+TRACES = {"simulate": 0}
 
 
 @program
@@ -61,23 +60,27 @@ def _run(problem: Problem, KO, p, d):
     return simulate_data(problem.model, KO, problem.method, d, p, freeze=False)
 
 
-@program
-def _named(problem: Problem, KO, theta, fixed, d):
-    TRACES["name_divergence"] += 1
-    _, _, div = simulate_data(problem.model, KO, problem.method, d, param_dict(problem, theta, fixed), theta=theta)
-    return div.state, div.cause
+def _problem(model: Model, integrator: str) -> Problem:
+    """The problem of a plain simulation: every parameter a value, any coupling as KO data."""
+    return Problem(model, model.structure_key, model.parameter_names, (), (), integrator, "diagonal")
 
 
 def name_divergence(problem: Problem, KO, theta, fixed, d) -> tuple[int, int]:
     """The state and cause of an estimation's divergence in maneuver ``d``, at the parameters
     θ of the evaluation that diverged: the iterations record only whether and where.
 
-    The same simulation, again, with its first divergent step re-taken: a small program of
-    its own, compiled only when an estimation diverges, so that the model's equations stand
-    once in the iterations' program.
+    It is :func:`simulate`'s own program, run at those parameters (its divergence is found by
+    re-taking the first divergent step; nothing is frozen before it, so ``simulate``'s not
+    freezing later changes nothing): compiled only when an estimation diverges or the user
+    simulates, so that the model's equations stand once in the iterations' program.
     """
-    state, cause = _named(problem, KO, np.asarray(theta), np.asarray(fixed), d)
-    return int(state), int(cause)
+    model = problem.model
+    values = dict(zip(problem.fixed, np.asarray(fixed, np.float64)))
+    values.update(zip(problem.free, np.asarray(theta, np.float64)))
+    p = {n: np.float64(values[n]) for n in model.parameter_names}
+    KO = np.ones((len(model.states),) * 2) if KO is None else np.asarray(KO, np.float64)
+    _, _, div = _run(_problem(model, problem.method), KO, p, d.resolved(theta))
+    return int(div.state), int(div.cause)
 
 
 def simulate(
@@ -107,9 +110,9 @@ def simulate(
     check_coupling(model, ms, c)
     check_method(integrator)
     data = prepare(model, ms, divergence_factor, need_outputs=False)
-    problem = Problem(model, model.structure_key, model.parameter_names, (), (), integrator, "diagonal")
-    KO = jnp.asarray(c.KO, dtype=jnp.float64)
-    p = {k: jnp.float64(v) for k, v in values.items()}
+    problem = _problem(model, integrator)
+    KO = np.asarray(c.KO, np.float64)  # host arrays: jnp.asarray would compile a program per shape
+    p = {k: np.float64(v) for k, v in values.items()}
     sims = []
     for m, d in zip(ms, data):
         X, Y, div = jax.tree_util.tree_map(np.asarray, _run(problem, KO, p, d))
