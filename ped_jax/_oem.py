@@ -309,13 +309,3 @@ class Stage(eqx.Module):
             history=history,
         ), (J_theta if is_gn else J_acc)
 
-
-def covariance(M):
-    """M⁻¹ by lineax (Cholesky of the scaled information matrix)."""
-    d = jnp.sqrt(jnp.diag(M))
-    s = jnp.where(d > 0, 1.0 / d, 0.0)
-    Mn = M * s[:, None] * s[None, :]
-    op = lx.MatrixLinearOperator(Mn, lx.positive_semidefinite_tag)
-    solve = jax.vmap(lambda b: lx.linear_solve(op, b, lx.Cholesky(), throw=False).value)
-    inv = solve(jnp.eye(M.shape[0])).T
-    return inv * s[:, None] * s[None, :]

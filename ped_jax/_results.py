@@ -185,11 +185,9 @@ class EstimationResult:
         missing = missing_std(self)
         keep = np.array([i for i, n in enumerate(names) if n not in missing], dtype=int)
         if keep.size and np.all(np.isfinite(self.information[np.ix_(keep, keep)])):
-            import jax.numpy as jnp
+            from ._residuals import covariance
 
-            from ._oem import covariance
-
-            out[np.ix_(keep, keep)] = np.asarray(covariance(jnp.asarray(self.information[np.ix_(keep, keep)])))
+            out[np.ix_(keep, keep)] = covariance(self.information[np.ix_(keep, keep)])
         return out
 
     # -- reporting -----------------------------------------------------------------
