@@ -359,13 +359,38 @@ def residuals(problem: Problem, KO, theta, fixed_values, data, plain=None, diagn
         return param_dict(problem, theta, fixed_values)
 
     KO = KO if problem.decoupling else None
-    es, divs = [], []
-    for d in data:
+    def one(d):
         _, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta, plain=plain,
                                      hold=problem.hold_trigonometry, diagnose=diagnose)
-        es.append(d.Z - Yhat)
-        divs.append(div)
-    return es, divs
+        return d.Z - Yhat, div
+
+    return per_maneuver(one, data)
+
+
+def per_maneuver(fn, data):
+    """``fn(d)`` for each maneuver's data: a tuple of outputs, each a list over the maneuvers.
+
+    Maneuvers of the same length are simulated together, one ``vmap`` over them, so that the
+    program holds the model's equations once per length, not once per maneuver."""
+    out = [None] * len(data)
+    for idx in _same_shapes(data):
+        if len(idx) == 1:
+            out[idx[0]] = fn(data[idx[0]])
+            continue
+        group = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[data[i] for i in idx])
+        res = jax.vmap(fn)(group)
+        for k, i in enumerate(idx):
+            out[i] = jax.tree_util.tree_map(lambda a, k=k: a[k], res)
+    return tuple(list(x) for x in zip(*out))
+
+
+def _same_shapes(data) -> list[list[int]]:
+    """The maneuvers' indices, grouped by the shapes of their arrays (in order of first index)."""
+    groups: dict = {}
+    for i, d in enumerate(data):
+        key = tuple(np.shape(a) for a in jax.tree_util.tree_leaves(d))
+        groups.setdefault(key, []).append(i)
+    return list(groups.values())
 
 
 def noise_covariance(problem: Problem, es, floor):

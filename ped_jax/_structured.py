@@ -32,7 +32,7 @@ import numpy as np
 
 from ._dependency import state_dependencies
 from ._integrate import integrator_step
-from ._problem import ManeuverData, Problem, param_dict, simulate_data
+from ._problem import ManeuverData, Problem, param_dict, per_maneuver, simulate_data
 
 JACOBIANS = ("dense", "structured")
 
@@ -148,7 +148,7 @@ def _sensitivities(problem, KO, theta, fixed, d, X, div, seeds, diagonal: bool):
     S0 = jax.vmap(lambda t: jax.jvp(lambda th: d.pick(th)[0], (theta,), (t,))[1], in_axes=1, out_axes=1)(seeds)
     N = X.shape[0]
     # The integration freezes every state from the first divergent sample on.
-    states_div = div.diverged & (div.state >= 0)
+    states_div = div.diverged & (div.state != -1)  # -1: the outputs diverged, not a state
     live = ~states_div | (jnp.arange(1, N) < div.sample)
 
     def body(S, xs):
@@ -184,7 +184,8 @@ def _maneuver(problem, KO, theta, fixed, d, plain=None):
     decoupling (KO = I: compressed columns, A diagonal) or any other KO.
     """
     p = param_dict(problem, theta, fixed)
-    X, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta, plain=plain)
+    X, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta, plain=plain,
+                                 diagnose=False)  # named afterwards, as for the dense Jacobian
     n = theta.shape[0]
     colours, nc = problem.sparsity.colouring()
     seeds = np.zeros((n, max(nc, 1)))
@@ -212,6 +213,4 @@ def structured_errors_and_jacobian(problem: Problem, KO, theta, fixed, data, pla
     if problem.sparsity is None:
         raise ValueError("jacobian: 'structured' needs the problem's sparsity (set up by estimate)")
     KO = KO if problem.decoupling else None
-    out = [_maneuver(problem, KO, theta, fixed, d, plain) for d in data]
-    es, divs, Js = (list(x) for x in zip(*out))
-    return es, divs, Js
+    return per_maneuver(lambda d: _maneuver(problem, KO, theta, fixed, d, plain), data)
