@@ -9,8 +9,9 @@ on the paper-like nonlinear longitudinal model (benchmarks/models.py):
   loads the programs from the cache the first one wrote;
 - in one process: the compile of the whole default schedule (first call minus a
   warm one), programs traced for a rebuilt identical model, new start values,
-  ``with_parameters`` and every other schedule after the first, and the warm
-  coupled GN solve (a model rebuilt for every call).
+  ``with_parameters``, the first coupled-only schedule (its own program: no KO path)
+  and every other schedule after those, and the warm coupled GN solve (a model
+  rebuilt for every call).
 
     python benchmarks/compile_once.py            # full run
     python benchmarks/compile_once.py --quick    # smoke run (CI)
@@ -109,6 +110,9 @@ def _in_process(quick: bool) -> dict:
     m = build()
     pj.estimate(m.with_parameters({k: 0.9 * v for k, v in r0.estimates.items()}), man, **kw)
     counts["with_parameters"] = traces() - n - sum(counts.values())
+    before = traces()  # a schedule that is coupled throughout has a program of its own (no KO path)
+    pj.estimate(build(), man, schedule=SCHEDULES["coupled"], **kw)
+    counts["first coupled-only schedule"] = traces() - before
     before = traces()
     for sched in SCHEDULES.values():
         pj.estimate(build(), man, schedule=sched, **kw)
@@ -156,7 +160,7 @@ def _print(r: dict) -> None:
         ["warm coupled GN, model rebuilt each call", f"{C.ms(r['warm_coupled_gn_s'])} ms "
          f"({r['warm_coupled_gn_iterations']} iterations)", f"≤ {1e3 * TARGETS['warm_coupled_gn_s']:.0f} ms"],
     ]
-    rows += [[f"programs traced: {k}", str(v), "0" if k != "first Levenberg-Marquardt" else "1"]
+    rows += [[f"programs traced: {k}", str(v), "1" if k.startswith("first") else "0"]
              for k, v in r["programs_traced"].items()]
     print(C.markdown_table(["measure", "figure", "target"], rows))
 

@@ -14,6 +14,8 @@ with the defaults.
 from __future__ import annotations
 
 import functools
+import logging
+import time
 from collections.abc import Callable
 
 import equinox as eqx
@@ -21,6 +23,7 @@ import jax
 import numpy as np
 
 OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+logger = logging.getLogger("ped_jax")
 
 
 @functools.cache
@@ -47,6 +50,7 @@ class Program:
         return self._compiled
 
     def __call__(self, *args, **kwargs):
+        release_near_map_limit()
         return self._program()(*args, **kwargs)
 
     def lower(self, *args, **kwargs):
@@ -58,3 +62,43 @@ def program(fun: Callable | None = None, *, jit: Callable = eqx.filter_jit, **kw
     if fun is None:
         return functools.partial(program, jit=jit, **kwargs)
     return Program(fun, jit, **kwargs)
+
+
+# -- the process's memory-map limit ------------------------------------------------------
+def _count(path: str, what: bytes | None = None) -> int:
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError:  # not Linux: no such limit to watch
+        return 0
+    return data.count(what) if what else int(data)
+
+
+MAX_MAPS = _count("/proc/sys/vm/max_map_count")
+_last_check = [0.0]
+
+
+def release_near_map_limit(every_s: float = 1.0, limit: int | None = None) -> bool:
+    """Drop JAX's compiled programs when the process holds more than half the memory
+    mappings Linux allows it (``limit``, default ``vm.max_map_count``: 65530); True if it did.
+
+    Every CPU executable maps its code in regions of its own (an estimation's program 230-390,
+    a small one 30), so a process that compiles a few hundred programs reaches the limit, and
+    LLVM's next allocation fails: the process dies ("LLVM compilation error: Cannot allocate
+    memory", then a segfault; reproduced at 63549 mappings).  Dropped programs are compiled
+    again, or loaded from the persistent cache, when next called.  Checked at most once per
+    ``every_s`` seconds (reading the map costs about 1 ms per 5000 regions).
+    """
+    limit = MAX_MAPS if limit is None else limit
+    now = time.monotonic()
+    if not limit or now - _last_check[0] < every_s:
+        return False
+    _last_check[0] = now
+    regions = _count("/proc/self/maps", b"\n")
+    if regions <= limit // 2:
+        return False
+    logger.warning("%d memory mappings of the %d this process may hold (vm.max_map_count), most of them "
+                   "compiled programs: dropping JAX's compiled programs before the limit crashes the process",
+                   regions, limit)
+    jax.clear_caches()
+    return True

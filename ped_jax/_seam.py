@@ -20,6 +20,7 @@ import dataclasses
 import jax.numpy as jnp
 
 from . import _fem_solve, _simulate, _solve
+from ._compile import release_near_map_limit
 from ._coupling import resolve_coupling
 from ._estimate import _Options, _setup, run_setup
 from ._hold import hold_trigonometry
@@ -28,7 +29,7 @@ from ._jacobian import errors_and_jacobian_z
 from ._problem import param_dict, residuals, simulate_data, weighted, weighted_jacobian
 
 __all__ = ["Prepared", "bare_jacobian", "estimate_batch_rounds", "estimation_program", "fem_functions", "functions",
-           "hold_trigonometry", "integrate", "prepare_problem", "trace_counts"]
+           "hold_trigonometry", "integrate", "prepare_problem", "release_near_map_limit", "trace_counts"]
 
 _DEFAULTS = dict(start=None, fixed=(), schedule=None, method="gauss-newton", covariance="diagonal",
                  integrator="rk4", max_iterations=20, rtol=1e-6, divergence_factor=10.0,

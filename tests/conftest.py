@@ -17,24 +17,7 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 
 import pytest  # noqa: E402
 
-
-def _memory_maps() -> int:
-    try:
-        with open("/proc/self/maps", "rb") as fh:
-            return fh.read().count(b"\n")
-    except OSError:  # not Linux: no such limit to watch
-        return 0
-
-
-def _max_memory_maps() -> int:
-    try:
-        with open("/proc/sys/vm/max_map_count") as fh:
-            return int(fh.read())
-    except (OSError, ValueError):
-        return 0
-
-
-MAX_MAPS = _max_memory_maps()
+from ped_jax._seam import release_near_map_limit  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
@@ -49,8 +32,7 @@ def _release_compiled_programs_near_the_map_limit():
     and the process died.  Reproduced by compiling 2100 small programs in one process: it died at
     63549 mappings.  Dropping every program after each module avoided it, at the price of
     recompiling (or reloading and re-tracing) what the next module shares; here they are dropped
-    only past half the limit.
+    only past half the limit (ped_jax does the same before running a program of its own).
     """
     yield
-    if MAX_MAPS and _memory_maps() > MAX_MAPS // 2:
-        jax.clear_caches()
+    release_near_map_limit(every_s=0.0)  # also the tests' own programs, not only ped_jax's

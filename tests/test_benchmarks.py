@@ -72,6 +72,7 @@ def test_compile_once_quick(tmp_path, capsys):
     assert report["fresh_process"]["status"] == "converged" == report["cached_process"]["status"]
     traced = report["programs_traced"]
     assert traced.pop("first Levenberg-Marquardt") == 1
+    assert traced.pop("first coupled-only schedule") == 1
     assert traced == {k: 0 for k in traced}, traced
 
 
@@ -115,3 +116,24 @@ def test_fem_vs_decoupling_quick(tmp_path, capsys):
     for m in ("fem", "decoupled", "decoupled_converged"):
         assert all(np.isfinite(d["offset_in_cr_std"]) for d in methods[m]["derivatives"].values()), m
         assert methods[m]["warm_s"] > 0 and methods[m]["compile_s"] >= 0
+
+
+def test_compile_cost_quick(tmp_path, capsys):
+    import compile_cost
+
+    report = compile_cost.main(["--quick", "--out", str(tmp_path)])
+    assert "| program |" in capsys.readouterr().out
+    assert (tmp_path / "compile_cost_quick.json").exists()
+    (case,) = report["cases"]
+    rows = {r["program"].split(",")[0].split(" of ")[0]: r for r in case["rows"]}
+    assert set(rows) == {"bare jit(jacfwd(residual))", "estimate", "filter error method", "batch"}
+    bare = case["rows"][0]
+    assert bare["compile"] > 0 and bare["stablehlo_lines"] > 0 and bare["state_fn_calls"] > 0
+    coupled, default = case["rows"][1:3]
+    # a coupled schedule's program holds the model's equations once, as the bare Jacobian does;
+    # the default one twice (the plain equations for its coupled stage, the decoupled rows)
+    assert coupled["sines"] == bare["sines"] and coupled["state_fn_calls"] == bare["state_fn_calls"]
+    assert default["sines"] <= 2 * bare["sines"] and default["state_fn_calls"] == 2 * bare["state_fn_calls"]
+    assert coupled["status"] == default["status"] == "converged"
+    for r in case["rows"]:
+        assert r["first_call_s"] >= r["compile"] > 0, r["program"]

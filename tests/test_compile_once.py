@@ -124,3 +124,21 @@ def test_cache_switch_off(tmp_path):
 def test_bounded_history(maneuver):
     with pytest.raises(ValueError, match="schedule: 4000000 iterations"):
         pj.estimate(H.unstable_model(), maneuver, schedule=[("coupled", 4 * 10**6)])
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="the memory-map limit is Linux's")
+def test_compiled_programs_are_dropped_near_the_memory_map_limit(caplog):
+    """Each CPU executable maps its code in regions of its own; past half of vm.max_map_count
+    the programs are dropped (a process that reached the limit died inside LLVM)."""
+    import jax
+    import jax.numpy as jnp
+    from ped_jax._seam import release_near_map_limit
+
+    f = jax.jit(lambda x: jnp.sin(x) * 3.0)
+    f(jnp.ones(3))
+    assert f._cache_size() == 1
+    assert not release_near_map_limit(every_s=0.0, limit=10 ** 9) and f._cache_size() == 1
+    with caplog.at_level("WARNING", logger="ped_jax"):
+        assert release_near_map_limit(every_s=0.0, limit=20)
+    assert f._cache_size() == 0 and "vm.max_map_count" in caplog.text
+    assert not release_near_map_limit(every_s=3600.0, limit=20)  # checked at most once an hour here
