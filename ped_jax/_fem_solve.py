@@ -24,6 +24,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
+from ._compile import program
 from ._fem_core import AtPoint, Spec, scoring_pass
 from ._problem import Transform
 from ._types import Array, Bool, Float, Int
@@ -144,7 +145,7 @@ TRACES = {"fem": 0, "fem_batch": 0}
 _STATIC = ("spec", "method", "relax", "capacity")
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
+@program(jit=jax.jit, static_argnames=_STATIC)
 def solve_fem(spec: Spec, tr: Transform, z0, fixed_values, data, max_iterations, rtol, *,
               method: str, relax: tuple[int, ...], capacity: int) -> Iteration:
     """The whole filter error iteration from z0 (R relaxed twice from the innovations first)."""
@@ -152,7 +153,7 @@ def solve_fem(spec: Spec, tr: Transform, z0, fixed_values, data, max_iterations,
     return _solve(spec, tr, z0, fixed_values, data, max_iterations, rtol, method, relax, capacity)
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
+@program(jit=jax.jit, static_argnames=_STATIC)
 def solve_fem_batch(spec: Spec, tr: Transform, z0, fixed_values, data, max_iterations, rtol, *,
                     method: str, relax: tuple[int, ...], capacity: int) -> Iteration:
     """:func:`solve_fem` vmapped over the members (leading axis of ``tr``, ``z0``, ``fixed_values``, ``data``)."""
