@@ -245,6 +245,10 @@ def _hermite2(values: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.stack([values, fx, fy, _slopes(fx, y, values.ndim - 1)])
 
 
+def _device(a: np.ndarray) -> jax.Array:
+    return jax.device_put(a)  # a transfer; jnp.asarray of a host array compiles a program per shape
+
+
 def build_aero_data(design: AeroDesign = AeroDesign()) -> AeroData:
     """Tabulate the data set on its breakpoints (alpha -10..40 deg by 1 deg, Mach 0.2..1.8,
     deflection -30..30 deg by 2 deg) and fit the interpolating splines."""
@@ -253,13 +257,13 @@ def build_aero_data(design: AeroDesign = AeroDesign()) -> AeroData:
     mf = _kp(MACH_BP) / _kp(0.2)
     control_mach = np.stack([mf, mf, mf, mf, mf, np.ones_like(mf), mf])
     return AeroData(
-        alpha_bp=jnp.asarray(a_bp),
-        mach_bp=jnp.asarray(MACH_BP),
-        defl_bp=jnp.asarray(d_bp),
-        basic=jnp.asarray(_hermite2(_basic_tables(a2, m2, design), a_bp, MACH_BP)),
-        derivs=jnp.asarray(_hermite2(_deriv_tables(a2, m2, design), a_bp, MACH_BP)),
-        controls=jnp.asarray(_hermite2(_control_tables(a2, d_bp[None, :]), a_bp, d_bp)),
-        control_mach=jnp.asarray(np.stack([control_mach, _slopes(control_mach, MACH_BP, 1)])),
+        alpha_bp=_device(a_bp),
+        mach_bp=_device(MACH_BP),
+        defl_bp=_device(d_bp),
+        basic=_device(_hermite2(_basic_tables(a2, m2, design), a_bp, MACH_BP)),
+        derivs=_device(_hermite2(_deriv_tables(a2, m2, design), a_bp, MACH_BP)),
+        controls=_device(_hermite2(_control_tables(a2, d_bp[None, :]), a_bp, d_bp)),
+        control_mach=_device(np.stack([control_mach, _slopes(control_mach, MACH_BP, 1)])),
     )
 
 

@@ -184,13 +184,16 @@ def _atmosphere_taylor(h0: float):
     The second-order expansion is exact to about 1e-7 (relative) within 100 m of h0 and to
     1e-10 within 10 m (the 3211 climbs 7 m).
     """
+    return tuple(float(v) for v in np.asarray(_isa_taylor(np.float64(h0))).T.ravel())
+
+
+@program
+def _isa_taylor(h):  # one small program (eagerly, the derivatives compiled 70 small ones)
     def f(h):
         _, _, rho, a = isa(h)
         return jnp.stack([rho, 1.0 / a])
 
-    h = jnp.float64(h0)
-    d0, d1, d2 = f(h), jax.jacfwd(f)(h), jax.jacfwd(jax.jacfwd(f))(h)
-    return tuple(float(v) for v in (d0[0], d1[0], d2[0], d0[1], d1[1], d2[1]))
+    return jnp.stack([f(h), jax.jacfwd(f)(h), jax.jacfwd(jax.jacfwd(f))(h)])
 
 
 def _outputs(names, x, xdot, nz):
@@ -234,34 +237,37 @@ def linear_model(
     c = trim_constants(record)
     ref = table1_reference(record) if reference is None else dict(reference)
     outputs = _check_outputs(outputs)
-    u0 = jnp.asarray(c.surfaces0)
-    x0 = jnp.asarray([c.alpha0, 0.0, c.theta0, c.V0])
+    # NumPy constants: jnp.asarray of host values compiles a program per shape
+    z0 = np.asarray([c.alpha0, 0.0, c.theta0, c.V0, *c.surfaces0])  # [x0; u0]
     y0 = {"alpha": c.alpha0, "q": 0.0, "theta": c.theta0, "V": c.V0, "nz": c.nz0, "qdot": 0.0}
+    y_trim = np.asarray([y0[o] for o in outputs])
     rows = _linear_rows(c)
-    eye = jnp.eye(4 + len(SURFACE_INPUTS))
+    eye = np.eye(4 + len(SURFACE_INPUTS))
 
+    # F, G, H, D take traced parameters (the estimator) or host ones: on NumPy values (as
+    # linear_matrices passes them) they are evaluated in NumPy, with no program to compile.
     def output_rows(p):
+        xp = _namespace(p)
         xdot, nz = rows(p)
         pick = {"alpha": eye[0], "q": eye[1], "theta": eye[2], "V": eye[3], "nz": nz, "qdot": xdot[1]}
-        return jnp.stack([pick[o] for o in outputs])
+        return xp.stack([pick[o] for o in outputs])
 
     def offsets(M, m0):  # the constant column: m0 - M [x0; u0]
-        return m0 - M @ jnp.concatenate([x0, u0])
+        return m0 - M @ z0
 
     def F(p):
         return rows(p)[0][:, :4]
 
     def G(p):
         xdot = rows(p)[0]
-        return jnp.concatenate([xdot[:, 4:], offsets(xdot, 0.0)[:, None]], axis=1)
+        return _namespace(p).concatenate([xdot[:, 4:], offsets(xdot, 0.0)[:, None]], axis=1)
 
     def H(p):
         return output_rows(p)[:, :4]
 
     def D(p):
         Y = output_rows(p)
-        y_trim = jnp.asarray([y0[o] for o in outputs])
-        return jnp.concatenate([Y[:, 4:], offsets(Y, y_trim)[:, None]], axis=1)
+        return _namespace(p).concatenate([Y[:, 4:], offsets(Y, y_trim)[:, None]], axis=1)
 
     return LinearModel(
         LINEAR_STATES, SURFACE_INPUTS + (CONSTANT_INPUT,), outputs, _parameters(ref, estimated),
@@ -295,7 +301,8 @@ def _linear_rows(c: TrimConstants):
     cm_qs = c.Cm0 * dqs / qs0
 
     def rows(p):
-        ctrl = {C: jnp.concatenate([jnp.zeros(4), jnp.stack([p[f"{C}_{s}"] for s in SURFACE_INPUTS])])
+        xp = _namespace(p)
+        ctrl = {C: xp.concatenate([np.zeros(4), xp.stack([p[f"{C}_{s}"] for s in SURFACE_INPUTS])])
                 for C in ("CT", "CN", "Cm")}
         dct = p["CT_alpha"] * da + p["CT_M"] * dM + ctrl["CT"]
         dcnb = p["CN_alpha"] * da + p["CN_q"] * k0 * q + p["CN_M"] * dM + ctrl["CN"]
@@ -305,10 +312,15 @@ def _linear_rows(c: TrimConstants):
         ad, qd, dcn = _solve_rates(p, k0, kn0, ka0, km0, dcnb, dcmb, a0_, dnz_qs)
         dbz = -(qs0 * dcn + c.CN0 * dqs) / m - g * st * dth
         dVdot = ca * dax + sa * dbz
-        xdot = jnp.stack([ad, qd, jnp.asarray(q), dVdot])
+        xdot = xp.stack([ad, qd, q, dVdot])
         return xdot, kn0 * dcn + dnz_qs
 
     return rows
+
+
+def _namespace(p: Mapping):
+    """NumPy for parameters that are all host values, else jax.numpy (traced or JAX arrays)."""
+    return jnp if any(isinstance(v, jax.Array) for v in p.values()) else np
 
 
 def linear_matrices(model: LinearModel, params: Mapping[str, float] | None = None):
@@ -320,14 +332,9 @@ def linear_matrices(model: LinearModel, params: Mapping[str, float] | None = Non
     """
     if not isinstance(model, LinearModel):
         raise ValueError("linear_matrices: expects a linear_model (a ped_jax.LinearModel)")
-    p = {k: jnp.float64(v) for k, v in {**model.default_params(), **dict(params or {})}.items()}
-    F, G, H, D = (np.asarray(a) for a in _matrices(model.F, model.G, model.H, model.D, p))
+    p = {k: np.float64(v) for k, v in {**model.default_params(), **dict(params or {})}.items()}
+    F, G, H, D = (np.asarray(f(p), np.float64) for f in (model.F, model.G, model.H, model.D))
     return F, G[:, :-1], H, D[:, :-1]
-
-
-@program(jit=jax.jit, static_argnums=(0, 1, 2, 3))
-def _matrices(F, G, H, D, p):  # one small program instead of many eager operations
-    return F(p), G(p), H(p), D(p)
 
 
 def _kinematic_factors(c: TrimConstants, linear: bool):
@@ -354,9 +361,9 @@ def _nonlinear_rhs(c: TrimConstants, altitude: bool, linear_kinematics: bool = F
     (:func:`linear_kinematics_model`)."""
     m, g, S, cbar, Iy, T = c.mass, c.g, c.S, c.cbar, c.Iy, c.thrust
     factors = _kinematic_factors(c, linear_kinematics)
-    c0 = jnp.asarray([c.CT0, c.CN0, c.Cm0])
-    r0 = jnp.asarray([c.alpha0, 0.0, c.M0] + list(c.surfaces0))
-    atm = _atmosphere_taylor(c.h0)
+    c0 = np.asarray([c.CT0, c.CN0, c.Cm0])
+    r0 = np.asarray([c.alpha0, 0.0, c.M0] + list(c.surfaces0))
+    atm = _atmosphere_taylor(c.h0) if altitude else None  # the model without h does not read it
     mu_ = S * cbar / (4.0 * m)  # k * (cos(a) qbar S / (m V)) = cos(a) rho mu_
     nu_ = S * cbar**3 / (8.0 * Iy)  # k^2 * (qbar S cbar / Iy) = rho nu_
 
@@ -509,7 +516,6 @@ def maneuver_from_record(
 
 
 # -- data generated by an estimation model: the no-model-error case ----------------------
-@program
 def _closed_loop(model_fns, n_inputs, params, x0, stick, u_trim, delta0, alpha0, dt, substeps, fcs):
     """The estimation model flown with the simulator's flight control system and actuators."""
     state_fn, output_fn = model_fns
@@ -539,7 +545,6 @@ def _closed_loop(model_fns, n_inputs, params, x0, stick, u_trim, delta0, alpha0,
     return X, U, Y
 
 
-@program
 def _consistent_states(model, params, x0, U, dt, iterations):
     """The model's states on the samples, integrated with the estimator's own discretisation.
 
@@ -567,6 +572,18 @@ def _consistent_states(model, params, x0, U, dt, iterations):
     return jnp.concatenate([x0[None], X])
 
 
+@program
+def _model_data(model, params, x0, stick, u_trim, delta0, alpha0, dt, substeps, fcs, consistent):
+    """:func:`_closed_loop`, then (``consistent``) :func:`_consistent_states` and the outputs
+    on them: one program."""
+    X, U, Y = _closed_loop((model.state_fn, model.output_fn), len(model.inputs), params, x0, stick, u_trim,
+                           delta0, alpha0, dt, substeps, fcs)
+    if consistent:
+        X = _consistent_states(model, params, x0, U, dt, 40)
+        Y = jax.vmap(lambda x, u: model.output_fn(x, u, params))(X, U)
+    return X, U, Y
+
+
 def model_maneuver(record, model: Model, params: Mapping[str, float] | None = None,
                    substeps: int = 8, consistent: bool = True,
                    name: str = "3211 (model data)") -> Maneuver:
@@ -584,18 +601,14 @@ def model_maneuver(record, model: Model, params: Mapping[str, float] | None = No
     """
     c = trim_constants(record)
     p = {**model.default_params(), **dict(params or {})}
-    p = {k: jnp.float64(v) for k, v in p.items()}
+    p = {k: np.float64(v) for k, v in p.items()}  # host values: jnp ones compile programs
     fcs = default_aircraft().fcs
-    x0 = jnp.asarray([c.x0[s] for s in model.states])
-    u_trim = jnp.concatenate([jnp.asarray(c.surfaces0), jnp.zeros(1)])
-    stick = jnp.asarray(record.maneuver.stick_samples())
+    x0 = np.asarray([c.x0[s] for s in model.states])
+    u_trim = np.concatenate([np.asarray(c.surfaces0), np.zeros(1)])
+    stick = np.asarray(record.maneuver.stick_samples())
     dt = float(record.constants.dt)
-    X, U, Y = _closed_loop((model.state_fn, model.output_fn), len(model.inputs), p, x0, stick, u_trim,
-                           jnp.float64(record.trim.delta_pitch), c.alpha0, dt, substeps, fcs)
-    if consistent:
-        X = _consistent_states(model, p, x0, U, dt, 40)
-        Y = jax.vmap(lambda x, u: model.output_fn(x, u, p))(X, U)
-    X, U, Y = (np.asarray(a) for a in (X, U, Y))
+    X, U, Y = (np.asarray(a) for a in _model_data(model, p, x0, stick, u_trim, np.float64(record.trim.delta_pitch),
+                                                  c.alpha0, dt, substeps, fcs, bool(consistent)))
     outputs = {o: Y[:, i] for i, o in enumerate(model.outputs)}
     outputs.update({s: X[:, i] for i, s in enumerate(model.states) if s not in outputs})
     inputs = {s: U[:, i] for i, s in enumerate(SURFACE_INPUTS)}

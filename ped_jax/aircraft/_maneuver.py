@@ -21,7 +21,7 @@ from ._aero import SURFACES
 from ._airframe import FlightPoint
 from ._eom import N_RIGID, RIGID_STATES
 from ._fcs import N_SURF, Aircraft, closed_loop_rhs
-from ._trim import TrimPoint, default_aircraft, trim
+from ._trim import TrimPoint, default_aircraft, host, trim
 
 _D = np.pi / 180.0
 
@@ -178,7 +178,10 @@ class FlightRecord(eqx.Module):
 
 
 @program
-def _simulate(aircraft: Aircraft, tp: TrimPoint, maneuver: Maneuver3211):
+def _simulate(aircraft: Aircraft, tp: TrimPoint, maneuver: Maneuver3211, seed, sigma):
+    """The closed-loop 3211 and its white measurement noise, one program: the noise draw
+    (``jax.random.normal`` on ``PRNGKey(seed)``) costs nothing beside the simulation, and
+    eagerly it compiled programs of its own."""
     ns = maneuver.substeps
     h = maneuver.dt / ns
     stick = jnp.asarray(maneuver.stick_samples())
@@ -204,13 +207,14 @@ def _simulate(aircraft: Aircraft, tp: TrimPoint, maneuver: Maneuver3211):
     ch = Channels.from_dict(columns)
     coeffs = {k: aux[k] for k in ("CT", "CY", "CN", "Cl", "Cm", "Cn")}
     t = jnp.arange(maneuver.n_samples) * maneuver.dt
-    return t, ch, xs, aux["commands"], coeffs
+    noisy = _add_noise(ch, sigma, jax.random.PRNGKey(seed))
+    return t, ch, noisy, xs, aux["commands"], coeffs
 
 
-def _add_noise(clean: Channels, levels: NoiseLevels, key):
-    # one draw for all channels (eager: cheaper than compiling a jit of it)
+def _add_noise(clean: Channels, sigma, key):
+    # one draw for all channels
     z = jax.random.normal(key, clean.values.shape)
-    return Channels(clean.values + jnp.asarray(levels.sigma)[None, :] * z)
+    return Channels(clean.values + jnp.asarray(sigma)[None, :] * z)
 
 
 def simulate_3211(
@@ -235,8 +239,9 @@ def simulate_3211(
     """
     aircraft = default_aircraft() if aircraft is None else aircraft
     tp = trim(aircraft, flight_point)
-    t, clean, xs, cmds, coeffs = _simulate(aircraft, tp, maneuver)
-    noisy = _add_noise(clean, noise_levels, jax.random.PRNGKey(seed)) if noise else clean
+    t, clean, noisy, xs, cmds, coeffs = host(_simulate(aircraft, tp, maneuver, np.int64(seed),
+                                                       np.asarray(noise_levels.sigma, np.float64)))
+    noisy = noisy if noise else clean
     af = aircraft.airframe
     const = FlightConstants(
         mass=af.mass, Ix=af.Ix, Iy=af.Iy, Iz=af.Iz, Ixz=af.Ixz, S=af.S, cbar=af.cbar, b=af.b,

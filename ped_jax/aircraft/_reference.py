@@ -48,10 +48,11 @@ def longitudinal_aero(z, aero: AeroData | None = None):
     return jnp.stack([c[0], c[2], c[4]])
 
 
-def reference_point(record_or_trim):
-    """The trim values of :data:`REFERENCE_INPUTS` as a (11,) array."""
+def reference_point(record_or_trim) -> np.ndarray:
+    """The trim values of :data:`REFERENCE_INPUTS` as a (11,) array (NumPy)."""
     tp = _trim_of(record_or_trim)
-    return jnp.concatenate([jnp.stack([tp.alpha, tp.mach]), jnp.zeros(3), tp.surfaces[:6]])
+    return np.concatenate([np.stack([np.asarray(tp.alpha, np.float64), np.asarray(tp.mach, np.float64)]),
+                           np.zeros(3), np.asarray(tp.surfaces, np.float64)[:6]])
 
 
 def linearisation_point(record_or_trim) -> dict[str, float]:
@@ -70,9 +71,9 @@ def _jac(aero, z0):
 
 
 def reference_jacobian(record_or_trim, aero: AeroData | None = None):
-    """d[CT, CN, Cm]/d(:data:`REFERENCE_INPUTS`) at trim, (3, 11), by ``jax.jacfwd``."""
+    """d[CT, CN, Cm]/d(:data:`REFERENCE_INPUTS`) at trim, (3, 11), by ``jax.jacfwd`` (NumPy)."""
     aero = default_aircraft().aero if aero is None else aero
-    return _jac(aero, reference_point(record_or_trim))
+    return np.asarray(_jac(aero, reference_point(record_or_trim)))
 
 
 def reference_derivatives(record_or_trim, aero: AeroData | None = None) -> dict[str, float]:
@@ -89,7 +90,7 @@ def reference_derivatives(record_or_trim, aero: AeroData | None = None) -> dict[
 
 def trim_coefficients(record_or_trim) -> dict[str, float]:
     """Aerodynamic ``CT0``, ``CN0``, ``Cm0`` at trim (thrust excluded; Cm0 ~ 0 by trim)."""
-    c = _trim_of(record_or_trim).coefficients
+    c = np.asarray(_trim_of(record_or_trim).coefficients)
     return {"CT0": float(c[0]), "CN0": float(c[2]), "Cm0": float(c[4])}
 
 

@@ -24,6 +24,13 @@ def default_aircraft() -> Aircraft:
     return _DEFAULT_AIRCRAFT[0]
 
 
+def host(tree):
+    """A pytree's JAX arrays as NumPy arrays: what the readers of a trim point or a record then
+    compute on the host is NumPy arithmetic (on JAX arrays each distinct operation and shape
+    compiled a small program of its own)."""
+    return jax.tree.map(lambda a: np.asarray(a) if isinstance(a, jax.Array) else a, tree)
+
+
 class TrimPoint(eqx.Module):
     """Trimmed flight point. Angles rad, SI units; ``x0`` is the full closed-loop state."""
 
@@ -118,10 +125,10 @@ def trim(aircraft: Aircraft | None = None, flight_point: FlightPoint = FlightPoi
     Unknowns: alpha (= theta), thrust and the FCS trim pitch control (which sets canard and
     flaperons through the allocation); solved by Newton's method (``jax.jacfwd``
     Jacobian, 12 iterations) on udot = wdot = qdot = 0. ``residual`` reports the largest
-    remaining state derivative.
+    remaining state derivative. The arrays of the returned point are NumPy arrays.
     """
     aircraft = default_aircraft() if aircraft is None else aircraft
-    return _trim_jit(aircraft, flight_point)
+    return host(_trim_jit(aircraft, flight_point))
 
 
 # ---------------------------------------------------------------- linearisation

@@ -17,10 +17,10 @@ from __future__ import annotations
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ..._compile import program
+from ..._coupling import Coupling
 from ..._seam import functions, prepare_problem
 
 COUPLINGS = ("coupled", "decoupled")
@@ -45,9 +45,12 @@ def decoupling_cpu(model, maneuver, start, repeats: int = 7, batch: int = 20) ->
     prep = prepare_problem(model, maneuver, start=start)
     f = functions(prep)
     ny = len(model.outputs)
-    W = jnp.broadcast_to(jnp.eye(ny), (len(prep.data), ny, ny))
-    args = {c: (prep.z0, prep.KO(c), W, prep.setup.tr, prep.setup.fixed_values, prep.data)
-            for c in COUPLINGS}
+    # built on the host and transferred (jnp operations compiled a program per operation and
+    # shape), on the device before the timing as before
+    W = jax.device_put(np.broadcast_to(np.eye(ny), (len(prep.data), ny, ny)))
+    KO = {"coupled": Coupling.coupled(model.states).KO, "decoupled": Coupling.decoupled(model.states).KO}
+    args = {c: (prep.z0, jax.device_put(np.asarray(KO[c], np.float64)), W, prep.setup.tr,
+                prep.setup.fixed_values, prep.data) for c in COUPLINGS}
     fns = {k: program(f[k], jit=jax.jit) for k in PARTS}
     compile_s = {}
     for k, fn in fns.items():
