@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -63,6 +64,19 @@ def machine_line(m: dict) -> str:
             + (f"; load average at start {m['load_average_at_start'][0]:.1f}" if m["load_average_at_start"] else ""))
 
 
+@contextlib.contextmanager
+def compile_cache_off():
+    """ped_jax's persistent compile cache off while the block runs (every program compiles),
+    then as it was: a benchmark run inside a test process leaves the cache to the tests after it."""
+    was = {k: getattr(jax.config, k) for k in ("jax_compilation_cache_dir", "jax_enable_compilation_cache")}
+    pj.set_cache_dir(None)
+    try:
+        yield
+    finally:
+        for k, v in was.items():
+            jax.config.update(k, v)
+
+
 def block(x):
     return jax.block_until_ready(x)
 
@@ -113,7 +127,8 @@ class Problem:
         self.setup, self.data = self.prep.setup, self.prep.data
         self.KO = self.prep.KO(coupling)
         ny = len(model.outputs)
-        self.W = jnp.broadcast_to(jnp.eye(ny), (len(self.data), ny, ny))
+        # built on the host and put on the device: eager jnp ops would each compile a program
+        self.W = jax.device_put(np.broadcast_to(np.eye(ny), (len(self.data), ny, ny)))
         self.z0 = self.setup.z0
         f = functions(self.prep)
         r = f["residual"]

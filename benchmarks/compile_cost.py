@@ -42,8 +42,6 @@ import models as BM
 import ped_jax as pj
 from ped_jax import _seam
 
-pj.set_cache_dir(None)  # every program compiles here: the cold cost is what is measured
-
 _EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace",
            "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
            "/jax/core/compile/backend_compile_duration": "compile"}
@@ -172,14 +170,19 @@ def _cases(quick: bool):
     return out
 
 
+def _run(quick: bool) -> dict:
+    clock = _Clock()
+    clock.measure(lambda: jax.jit(lambda x: x * 2.0 + 1.0)(np.ones(3)))  # JAX's own first-compile costs
+    return {"machine": C.machine(), "cases": [_case(clock, *c, quick) for c in _cases(quick)]}
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="smoke run: small problems, few repeats")
     ap.add_argument("--out", default=None, help="folder for the JSON (default benchmarks/results)")
     args = ap.parse_args(argv)
-    clock = _Clock()
-    clock.measure(lambda: jax.jit(lambda x: x * 2.0 + 1.0)(np.ones(3)))  # JAX's own first-compile costs
-    report = {"machine": C.machine(), "cases": [_case(clock, *c, args.quick) for c in _cases(args.quick)]}
+    with C.compile_cache_off():  # every program compiles here: the cold cost is what is measured
+        report = _run(args.quick)
     _print(report)
     path = C.write_json("compile_cost_quick.json" if args.quick else "compile_cost.json", report, args.out)
     print(f"\nwritten: {path}")

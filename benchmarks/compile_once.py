@@ -14,7 +14,7 @@ on the paper-like nonlinear longitudinal model (benchmarks/models.py):
   rebuilt for every call).
 
     python benchmarks/compile_once.py            # full run
-    python benchmarks/compile_once.py --quick    # smoke run (CI)
+    python benchmarks/compile_once.py --quick    # smoke run (CI): a stable 3-state linear fighter
 
 Prints a table and writes benchmarks/results/compile_once.json (``--quick``:
 compile_once_quick.json).
@@ -49,12 +49,15 @@ TARGETS = {"fresh_process_s": 5.0, "cached_process_s": 3.0, "default_schedule_co
 
 def _problem(quick: bool):
     record = os.environ.get("PED_JAX_HFB320")
-    if record and not quick:
+    if quick:  # small programs (3 states, linear), data built in NumPy: the processes stay cheap
+        return ("stable fighter (the fighter's linear alpha, q, theta equations, Ma < 0), 236 samples",
+                lambda: BM.stable_fighter_model(key="compile_once"),  # its own programs: traces counted
+                BM.stable_fighter_maneuver, {"start": BM.stable_fighter_start()})
+    if record:
         from ped_jax.models import hfb320
         return "HFB-320 record", hfb320.model, lambda: hfb320.load_record(record), {}
-    n = 120 if quick else 600
-    return (f"paper-like nonlinear model, {n} samples", BM.longitudinal_model,
-            lambda: BM.longitudinal_maneuver(n=n), {"start": BM.longitudinal_start()})
+    return ("paper-like nonlinear model, 600 samples", BM.longitudinal_model,
+            lambda: BM.longitudinal_maneuver(n=600), {"start": BM.longitudinal_start()})
 
 
 _CHILD = """
@@ -90,7 +93,11 @@ def get(quick: bool):
 
 
 def _in_process(quick: bool) -> dict:
-    pj.set_cache_dir(None)  # compile here: the persistent cache is measured by the processes above
+    with C.compile_cache_off():  # compile here: the persistent cache is measured by the processes above
+        return _in_process_uncached(quick)
+
+
+def _in_process_uncached(quick: bool) -> dict:
     _, build, load, kw = _problem(quick)
     man = load()
     traces = lambda: trace_counts()["solve"]  # noqa: E731

@@ -38,21 +38,26 @@ MAX_ITERATIONS = 20
 
 
 # -- the cases -------------------------------------------------------------------------------
-def _cases():
-    return {
-        "stable": dict(
+CASES = ("stable", "unstable")
+
+
+def _cases(names=CASES):
+    """The cases named (only those are built: each maneuver's simulation compiles a program)."""
+    builders = {
+        "stable": lambda: dict(
             title="stable: paper-like nonlinear longitudinal model (V, alpha, q, theta; 6 of 20 derivatives free)",
             model=BM.longitudinal_model(), maneuver=BM.longitudinal_maneuver(),
             start=BM.longitudinal_start(), truth={k: BM.TRUTH[k] for k in BM.FREE},
             f=lambda x, u, p: BM.state_fn(x, u, p, xp=np), g=lambda x, u, p: BM.output_fn(x, u, p, xp=np),
         ),
-        "unstable": dict(
+        "unstable": lambda: dict(
             title="unstable: linear fighter (alpha, q, theta), time to double 0.195 s, closed-loop data",
             model=BM.unstable_model(), maneuver=BM.unstable_maneuver(),
             start=BM.unstable_start(), truth=dict(BM.UNSTABLE_TRUTH),
             f=BM.unstable_state_fn, g=BM.unstable_output_fn,
         ),
     }
+    return {k: build() for k, build in builders.items() if k in names}
 
 
 # -- the peer a Python user would otherwise write: NumPy RK4 + scipy least_squares -----------
@@ -135,12 +140,15 @@ def scipy_oem(case, coupling_name, max_outer=20, rtol=1e-6):
 
 # -- the run ------------------------------------------------------------------------------------
 def run(quick=False, repeats=None, cases=None, couplings=None, scipy_repeats=None, dense_estimate=None):
-    repeats = repeats or (3 if quick else 7)
+    repeats = repeats or (1 if quick else 7)
     scipy_repeats = scipy_repeats or (1 if quick else 3)
     dense_estimate = (not quick) if dense_estimate is None else dense_estimate
     couplings = tuple(couplings or COUPLINGS)
-    all_cases = _cases()
-    cases = {k: v for k, v in all_cases.items() if k in (cases or all_cases)}
+    cases = _cases(cases or CASES)
+    # the scipy peer takes seconds per run (the coupled fighter tens): quick runs it once per case,
+    # on the reference coupling (completely decoupled), whose estimates the smoke test compares
+    ref_cp = "decoupled" if "decoupled" in couplings else couplings[-1]
+    scipy_couplings = (ref_cp,) if quick else couplings
     machine = C.machine()
     t_start = time.perf_counter()
 
@@ -175,7 +183,7 @@ def run(quick=False, repeats=None, cases=None, couplings=None, scipy_repeats=Non
     scipy_times = {}
     for rep in range(scipy_repeats):
         for cname, case in cases.items():
-            for cp in couplings:
+            for cp in scipy_couplings:
                 out = scipy_oem(case, cp)
                 scipy_times.setdefault((cname, cp), []).append(out["total_s"])
                 peers[(cname, cp)] = out
@@ -228,15 +236,17 @@ def run(quick=False, repeats=None, cases=None, couplings=None, scipy_repeats=Non
                               "estimates": {k: rd.params[k] for k in rd.free}},
                 })
             rc[cp] = entry
-            sp = peers[(cname, cp)]
+            sp = peers.get((cname, cp))  # None: not run (quick)
+            scipy_total = float(np.median(scipy_times[(cname, cp)])) if sp else None
             pc[cp] = {
-                "scipy_fd_total_s": float(np.median(scipy_times[(cname, cp)])),
-                "scipy_fd_status": sp["status"], "scipy_fd_outer_iterations": sp["outer_iterations"],
-                "scipy_fd_nfev": sp["nfev"], "scipy_fd_final_cost": sp["final_cost"],
-                "scipy_fd_estimates": sp["params"],
+                "scipy_fd_total_s": scipy_total,
+                "scipy_fd_status": sp["status"] if sp else "not run (quick)",
+                "scipy_fd_outer_iterations": sp["outer_iterations"] if sp else None,
+                "scipy_fd_nfev": sp["nfev"] if sp else None, "scipy_fd_final_cost": sp["final_cost"] if sp else None,
+                "scipy_fd_estimates": sp["params"] if sp else None,
                 "jax_fd_jacobian_s": timer.median(f"{key}/jax_fd"),
                 "jacrev_jacobian_s": timer.median(f"{key}/jacrev"),
-                "scipy_fd_over_ped_jax_total": C.ratio(float(np.median(scipy_times[(cname, cp)])), total),
+                "scipy_fd_over_ped_jax_total": C.ratio(scipy_total, total),
                 "jax_fd_over_structured_jacobian": C.ratio(timer.median(f"{key}/jax_fd"), entry["jacobian_structured_s"]),
                 "jacrev_over_structured_jacobian": C.ratio(timer.median(f"{key}/jacrev"), entry["jacobian_structured_s"]),
                 "jax_fd_over_dense_jacobian": C.ratio(timer.median(f"{key}/jax_fd"), entry["jacobian_dense_s"]),
@@ -258,7 +268,6 @@ def run(quick=False, repeats=None, cases=None, couplings=None, scipy_repeats=Non
             }
     # The issue's top-level keys: the stable case (where every coupling converges), decoupled peers.
     ref_case = "stable" if "stable" in cases else next(iter(cases))
-    ref_cp = "decoupled" if "decoupled" in couplings else couplings[-1]
     report["reference"] = {"case": ref_case, "coupling": ref_cp}
     ref_ratios = report["ratios_by_case"].get(ref_case, {})
     ref_peers = report["peers_by_case"][ref_case][ref_cp]
@@ -340,7 +349,8 @@ def markdown(report, cases) -> str:
         for cp, e in rc.items():
             rows.append([f"ped_jax {cp}"] + [f"{e['estimates'][k]:.5g}" for k in names])
             sp = pc[cp]
-            rows.append([f"scipy {cp}"] + [f"{sp['scipy_fd_estimates'][k]:.5g}" for k in names])
+            if sp["scipy_fd_estimates"] is not None:
+                rows.append([f"scipy {cp}"] + [f"{sp['scipy_fd_estimates'][k]:.5g}" for k in names])
         out.append(C.markdown_table(["estimates"] + names, rows))
         out.append("")
     return "\n".join(out)
@@ -348,7 +358,8 @@ def markdown(report, cases) -> str:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="smoke run: fewer repeats, no dense estimation")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke run: one repeat, no dense estimation, the scipy peer on the decoupled equations only")
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--scipy-repeats", type=int, default=None)
     ap.add_argument("--cases", default=None, help="comma list of: stable, unstable")

@@ -15,7 +15,7 @@ OEM iteration of ``ped_jax.estimate`` (warm; total time over the iterations run)
 The ratios compare decoupled against coupled, each with the faster Jacobian.
 
     python benchmarks/decoupling_cost.py            # full run
-    python benchmarks/decoupling_cost.py --quick    # smoke run (CI): the paper case, 120 samples
+    python benchmarks/decoupling_cost.py --quick    # smoke run (CI): a stable 3-state linear fighter
 
 Prints a table and writes benchmarks/results/decoupling_cost.json
 (``--quick``: decoupling_cost_quick.json).
@@ -38,15 +38,19 @@ TARGETS = {"paper": {"jacobian": 0.5, "iteration": 0.6}, "sixdof": {"iteration":
 
 
 def _cases(quick: bool):
-    n_paper = 120 if quick else BM.N_PAPER
-    cases = {"paper": dict(title=f"paper-like nonlinear longitudinal, 4 states, 6 free, {n_paper} samples",
-                           model=BM.longitudinal_model(), maneuvers=[BM.longitudinal_maneuver(n=n_paper)],
-                           start=BM.longitudinal_start())}
-    if not quick:
-        cases["sixdof"] = dict(title="linearised 6-DoF, 12 states, 33 free, 4 x 1250 samples",
-                               model=BM.sixdof_model(), maneuvers=BM.sixdof_maneuvers(4, 1250),
-                               start=BM.sixdof_start(0.05))  # near enough for coupled to converge
-    return cases
+    if quick:  # the fighter's programs, which coupled_vs_decoupled's quick run compiles (structured)
+        return {"stable_fighter": dict(
+            title="stable fighter (the fighter's linear alpha, q, theta equations, Ma < 0), 5 free, 236 samples",
+            model=BM.stable_fighter_model(), maneuvers=[BM.stable_fighter_maneuver()],
+            start=BM.stable_fighter_start())}
+    return {
+        "paper": dict(title=f"paper-like nonlinear longitudinal, 4 states, 6 free, {BM.N_PAPER} samples",
+                      model=BM.longitudinal_model(), maneuvers=[BM.longitudinal_maneuver(n=BM.N_PAPER)],
+                      start=BM.longitudinal_start()),
+        "sixdof": dict(title="linearised 6-DoF, 12 states, 33 free, 4 x 1250 samples",
+                       model=BM.sixdof_model(), maneuvers=BM.sixdof_maneuvers(4, 1250),
+                       start=BM.sixdof_start(0.05)),  # near enough for coupled to converge
+    }
 
 
 def _iteration_time(case, coupling, jacobian, repeats):
@@ -106,10 +110,11 @@ def _print(report):
                 t = case["timings"][c][j]
                 rows.append([c, j, C.ms(t["jacobian_s"]), C.ms(t["iteration_s"]), f"{t['iterations']} ({t['status']})"])
         print(C.markdown_table(["coupling", "Jacobian", "Jacobian [ms]", "per iteration [ms]", "iterations"], rows))
-        rat, tg = case["ratios"], TARGETS[key]
+        rat, tg = case["ratios"], TARGETS.get(key, {})
         print(f"\ndecoupled / coupled (each with its faster Jacobian): Jacobian {C.rfmt(rat['decoupled_over_coupled_jacobian'])}"
               + (f" (target ≤ {tg['jacobian']})" if "jacobian" in tg else "")
-              + f", per iteration {C.rfmt(rat['decoupled_over_coupled_iteration'])} (target ≤ {tg['iteration']})")
+              + f", per iteration {C.rfmt(rat['decoupled_over_coupled_iteration'])}"
+              + (f" (target ≤ {tg['iteration']})" if "iteration" in tg else ""))
 
 
 if __name__ == "__main__":

@@ -292,3 +292,50 @@ def sixdof_maneuvers(n_maneuvers: int = 4, n: int = 1250, dt: float = 0.02, seed
 def sixdof_start(offset: float = 0.2) -> dict:
     """Start values off the truth by +-offset (relative), alternately."""
     return {k: v * (1.0 + offset if i % 2 else 1.0 - offset) for i, (k, v) in enumerate(SIXDOF_TRUTH.items())}
+
+
+# -- a stable fighter: the fighter's equations with a stable pitch moment (the quick runs' case) --
+STABLE_FIGHTER_TRUTH = {**UNSTABLE_TRUTH, "Ma": -24.0}  # short period about 5 rad/s, damping 0.27
+
+
+def stable_fighter_model(key=None) -> pj.LinearModel:
+    """The unstable fighter's linear equations (alpha, q, theta; canard eta) with Ma < 0.
+
+    Parameter values are data, so without ``key`` this model has the programs of
+    :func:`unstable_model` (the --quick runs share them); a ``key`` gives it programs of its
+    own (a benchmark that counts the programs it traces).
+    """
+    return pj.LinearModel(examples.STATES, ("eta",), examples.STATES, dict(STABLE_FIGHTER_TRUTH),
+                          F=[["Za", 1.0, 0.0], ["Ma", "Mq", 0.0], [0.0, 1.0, 0.0]],
+                          G=[["Zeta"], ["Meta"], [0.0]], name="stable fighter (linear)", key=key)
+
+
+def stable_fighter_maneuver(n=N_PAPER, dt=DT, amplitude=0.02, seed=0) -> pj.Maneuver:
+    """Open-loop 3211 canard data of the stable fighter with the unstable fighter's noise.
+
+    Simulated in NumPy (RK4 at the sample rate, the input linear between samples, as the
+    estimator integrates), so building it compiles nothing.
+    """
+    t = np.arange(n) * dt
+    eta = examples.multistep_3211(t, t_start=0.2, unit=0.3, amplitude=amplitude)
+    p = STABLE_FIGHTER_TRUTH
+    F = np.array([[p["Za"], 1.0, 0.0], [p["Ma"], p["Mq"], 0.0], [0.0, 1.0, 0.0]])
+    G = np.array([p["Zeta"], p["Meta"], 0.0])
+    X = np.zeros((n, 3))
+    x = X[0]
+    for k in range(n - 1):
+        um = 0.5 * (eta[k] + eta[k + 1])
+        k1 = F @ x + G * eta[k]
+        k2 = F @ (x + 0.5 * dt * k1) + G * um
+        k3 = F @ (x + 0.5 * dt * k2) + G * um
+        k4 = F @ (x + dt * k3) + G * eta[k + 1]
+        x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        X[k + 1] = x
+    rng = np.random.default_rng(seed)
+    outputs = {s: X[:, i] + UNSTABLE_NOISE[s] * rng.standard_normal(n) for i, s in enumerate(examples.STATES)}
+    return pj.Maneuver(t, {"eta": eta}, outputs, name="3211 (stable)")
+
+
+def stable_fighter_start() -> dict:
+    """The unstable fighter's start offsets (60-125 %) on the stable truth."""
+    return {k: STABLE_FIGHTER_TRUTH[k] * (1.0 + v / 100.0) for k, v in UNSTABLE_OFFSETS_PCT.items()}

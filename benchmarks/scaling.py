@@ -64,11 +64,12 @@ def _time_estimates(calls: dict, repeats: int) -> C.Interleaved:
     return timer
 
 
-def sweep_chain(values, kind, jacobians, repeats, schedule=(("coupled", 30),)):
+def sweep_chain(values, kind, jacobians, repeats, schedule=(("coupled", 30),), pieces_at=None):
     """kind 'N': values are sample counts; kind 'params': free-parameter counts.
 
-    ``schedule`` None: ped_jax's default (decoupled 4, then coupled 20).  The Jacobians
-    are timed coupled at the start values.
+    ``schedule`` None: ped_jax's default (decoupled 4, then coupled 20).  The residual and the
+    Jacobians are timed coupled at the start values, at every size or those in ``pieces_at``
+    (the others' rows hold NaN: each size of each is a program of its own to compile).
     """
     rows = []
     for v in values:
@@ -81,9 +82,10 @@ def sweep_chain(values, kind, jacobians, repeats, schedule=(("coupled", 30),)):
                 results[jac] = pj.estimate(model, man, start=start, jacobian=jac,
                                            schedule=None if schedule is None else list(schedule))
             calls[f"estimate_{jac}"] = est
-        prob = C.Problem(model, [man], start, "coupled")
-        for what in ("residual", "jacobian_dense", "jacobian_structured"):
-            calls[what] = lambda prob=prob, what=what: prob.call(what)
+        if pieces_at is None or v in pieces_at:
+            prob = C.Problem(model, [man], start, "coupled")
+            for what in ("residual", "jacobian_dense", "jacobian_structured"):
+                calls[what] = lambda prob=prob, what=what: prob.call(what)
         timer = _time_estimates(calls, repeats)
         row = {"N": n, "n_params": n_params, "residual_s": timer.median("residual"),
                "jacobian_dense_s": timer.median("jacobian_dense"),
@@ -102,11 +104,13 @@ def sweep_chain(values, kind, jacobians, repeats, schedule=(("coupled", 30),)):
 
 
 def exponent(x, y):
-    """The slope k of log y = k log x + c (None with fewer than two sizes)."""
+    """The slope k of log y = k log x + c over the finite points (None with fewer than two sizes)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
     if len(set(x)) < 2:
         return None
-    x, y = np.log(np.asarray(x, float)), np.log(np.asarray(y, float))
-    return float(np.polyfit(x, y, 1)[0])
+    return float(np.polyfit(np.log(x), np.log(y), 1)[0])
 
 
 def _batch_models():
@@ -332,13 +336,15 @@ def run(quick=False, repeats=None, jacobians=None, Ns=None, Ps=None, Ms=None, ba
     report["sections"] = list(sections)
     report["N_sweep"] = report["params_sweep"] = []
     report["batch"], report["traces"] = {}, {}
+    # quick: the residual and Jacobians at the first size only (the estimates at every size)
     if "N" in sections:
         print("samples N:", flush=True)
-        report["N_sweep"] = sweep_chain(Ns, "N", jacobians, repeats)
+        report["N_sweep"] = sweep_chain(Ns, "N", jacobians, repeats, pieces_at=Ns[:1] if quick else None)
     if "params" in sections:
         print("parameters:", flush=True)
         # with 40 parameters the coupled simulation runs away from the start values: decouple first
-        report["params_sweep"] = sweep_chain(Ps, "params", jacobians, repeats, schedule=None)
+        report["params_sweep"] = sweep_chain(Ps, "params", jacobians, repeats, schedule=None,
+                                             pieces_at=Ps[:1] if quick else None)
     if "batch" in sections:
         print("batch M:", flush=True)
         report["batch"] = sweep_batch(Ms, jacobians, repeats, batch_models or (
@@ -371,7 +377,8 @@ def run(quick=False, repeats=None, jacobians=None, Ns=None, Ps=None, Ms=None, ba
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="smoke run: fewer sizes, one repeat, structured J only")
+    ap.add_argument("--quick", action="store_true", help="smoke run: fewer sizes, one repeat, structured J only, "
+                    "residual and Jacobians timed at the first size only")
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--jacobians", default=None, help="comma list of: dense, structured")
     ap.add_argument("--N", default=None, help="comma list of sample counts")

@@ -1,5 +1,6 @@
 """Structured forward sensitivities (ped_jax._structured) against dense jacfwd, and in estimate."""
 
+import functools
 import os
 import sys
 
@@ -29,6 +30,22 @@ def _fighter_with_output_gain():
     )
 
 
+@functools.cache
+def _xla_options() -> dict:
+    """The XLA options ped_jax compiles its own programs with (README, "Compiled programs"), where
+    this XLA knows them: the test's programs hold the engine's functions, and compile faster so."""
+    options = {"xla_cpu_use_fusion_emitters": False}
+    try:
+        jax.jit(lambda x: x, compiler_options=options).lower(np.float64(0.0)).compile()
+    except Exception:  # noqa: BLE001  (an XLA without the option: its defaults)
+        return {}
+    return {"compiler_options": options}
+
+
+def _fighter_maneuvers():
+    return [H.unstable_maneuver(name="m1"), H.unstable_maneuver(amplitude=-0.015, name="m2")]
+
+
 def _problem(model, maneuvers, start, per_maneuver):
     return prepare_problem(model, maneuvers, start=start, jacobian="structured", **(per_maneuver or {}))
 
@@ -39,17 +56,18 @@ def _compare(prep, couplings, seed=0):
     one compiled program serves every coupling, as in the estimator."""
     ny = len(prep.problem.model.outputs)
     rng = np.random.default_rng(seed)
-    W = jnp.asarray(np.stack([np.diag(rng.uniform(0.5, 2.0, ny)) for _ in prep.data]))
-    z = prep.z0 * (1.0 + 0.05 * jnp.asarray(rng.standard_normal(prep.z0.shape)))
+    W = np.stack([np.diag(rng.uniform(0.5, 2.0, ny)) for _ in prep.data])  # host arrays: no eager programs
+    z = np.asarray(prep.z0) * (1.0 + 0.05 * rng.standard_normal(prep.z0.shape))
     f = functions(prep)
     args = (prep.setup.tr, prep.setup.fixed_values, prep.data)
 
-    @jax.jit
     def all_of(z, KO, W, tr, fixed, data):
-        ref = jax.jacfwd(lambda zz: f["residual"](zz, KO, W, tr, fixed, data))(z)
-        return ref, f["residual"](z, KO, W, tr, fixed, data), [
-            f[f"jacobian_{j}"](z, KO, W, tr, fixed, data) for j in ("structured", "dense")]
+        # jacfwd as jax forms it (a vmap of jvp over the basis), with the residual's value kept
+        residual = lambda zz: f["residual"](zz, KO, W, tr, fixed, data)  # noqa: E731
+        r0, ref = jax.vmap(lambda v: jax.jvp(residual, (z,), (v,)), out_axes=(None, -1))(jnp.eye(z.size))
+        return ref, r0, [f[f"jacobian_{j}"](z, KO, W, tr, fixed, data) for j in ("structured", "dense")]
 
+    all_of = jax.jit(all_of, **_xla_options())
     errs = []
     for c in couplings:
         ref, r0, got = all_of(z, prep.KO(c), W, *args)
@@ -57,7 +75,7 @@ def _compare(prep, couplings, seed=0):
         scale = np.abs(ref).max()
         assert scale > 0 and np.all(np.isfinite(ref))
         for j, (r, J) in zip(("structured", "dense"), got):
-            assert np.abs(np.asarray(r - r0)).max() <= 1e-13 * np.abs(np.asarray(r0)).max(), (c, j)
+            assert np.abs(np.asarray(r) - np.asarray(r0)).max() <= 1e-13 * np.abs(np.asarray(r0)).max(), (c, j)
             errs.append((f"{c} {j}", float(np.abs(np.asarray(J) - ref).max() / scale)))
     return errs
 
@@ -79,7 +97,7 @@ def test_nonlinear_longitudinal_equals_dense(per_maneuver, couplings):
                                                       state_biases=["alpha", "q"])], ids=["model", "per-maneuver"])
 def test_linear_fighter_equals_dense(per_maneuver):
     model = _fighter_with_output_gain()
-    ms = [H.unstable_maneuver(name="m1"), H.unstable_maneuver(amplitude=-0.015, name="m2")]
+    ms = _fighter_maneuvers()
     start = {**H.offsets(H.UNSTABLE_TRUTH, {"Za": 20.0, "Ma": -10.0, "Mq": 30.0, "Meta": 20.0}), "kq": 1.1}
     prep = _problem(model, ms, start, per_maneuver)
     for label, err in _compare(prep, FIGHTER_COUPLINGS, seed=1):
@@ -87,11 +105,13 @@ def test_linear_fighter_equals_dense(per_maneuver):
 
 
 def test_diverged_simulation_equals_dense():
-    """Coupled and unstable from a bad start: the integration freezes, and so do the sensitivities."""
-    model = H.unstable_model()
+    """Coupled and unstable from a bad start: the integration freezes, and so do the sensitivities.
+    (The problem of test_linear_fighter_equals_dense[model] from another start: the same program.)"""
+    model = _fighter_with_output_gain()
     start = {**H.offsets(H.UNSTABLE_TRUTH, {"Za": 60.0, "Mq": 100.0}), "Ma": 40.0}
-    prep = _problem(model, [H.unstable_maneuver()], start, None)
-    assert bool(prep.errors("coupled")[1][0].diverged)
+    prep = _problem(model, _fighter_maneuvers(), start, None)
+    diverged = jax.jit(lambda z: prep.errors("coupled", z)[1][0].diverged)  # one program, not op by op
+    assert bool(diverged(prep.z0))
     for label, err in _compare(prep, ["coupled"]):
         assert err <= 1e-12, (label, err)
 
