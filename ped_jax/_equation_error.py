@@ -23,7 +23,7 @@ from ._compile import program
 from ._estimate import _as_maneuvers, _start_value
 from ._maneuver import Maneuver
 from ._model import Model
-from ._problem import Problem, make_transform, measured_channels, param_dict, transform_kinds
+from ._problem import Problem, _check_channels, make_transform, measured_channels, param_dict, transform_kinds
 from ._residuals import coloured_information, diagnose
 from ._results import EstimationResult, History, StageRecord
 from ._status import Status
@@ -82,7 +82,11 @@ def _errors(problem: Problem, tr, z, fixed, data):
 
 @program
 def _fit(problem: Problem, max_steps: int, z0, tr, fixed, data, rtol):
-    """Weighted least squares on the equation errors, re-weighted REWEIGHTINGS times."""
+    """Weighted least squares on the equation errors, re-weighted REWEIGHTINGS times.
+
+    Each fit takes at most ``max_steps`` Gauss-Newton steps; the steps and the success of
+    every fit are returned, so that the count can be set against what the fits allowed.
+    """
     TRACES["equation_error"] += 1
     solver = optx.GaussNewton(rtol=rtol, atol=1e-300)
 
@@ -92,11 +96,12 @@ def _fit(problem: Problem, max_steps: int, z0, tr, fixed, data, rtol):
     # First weights: 1 / the spread of each measured derivative (scale-free equations).
     Xdot = jnp.concatenate([d.Xdot for d in data])
     w = 1.0 / jnp.maximum(jnp.std(Xdot, axis=0), 1e-300)
-    z, rows, steps, ok = z0, [], 0, jnp.array(True)
+    z, rows, steps, ok = z0, [], [], []
     for _ in range(REWEIGHTINGS):
         sol = optx.least_squares(residual, solver, z, args=w, max_steps=max_steps, throw=False)
-        z, steps = sol.value, steps + sol.stats["num_steps"]
-        ok = sol.result == optx.RESULTS.successful
+        z = sol.value
+        steps.append(sol.stats["num_steps"])
+        ok.append(sol.result == optx.RESULTS.successful)
         E = jnp.concatenate(_errors(problem, tr, z, fixed, data))
         var = jnp.maximum(jnp.mean(E * E, axis=0), 1e-300)  # each equation's error variance: R
         w = 1.0 / jnp.sqrt(var)
@@ -105,7 +110,8 @@ def _fit(problem: Problem, max_steps: int, z0, tr, fixed, data, rtol):
     dtheta = jax.jvp(lambda zz: tr.theta(problem.kinds, zz), (z,), (jnp.ones_like(z),))[1]
     J_theta = J / jnp.where(dtheta != 0, dtheta, 1.0)[None, :]  # the Jacobian in θ, not z
     # The information matrix and the CR bounds follow on the host (see _result).
-    return tr.theta(problem.kinds, z), _errors(problem, tr, z, fixed, data), var, J_theta, residual(z, w), rows, steps, ok
+    return (tr.theta(problem.kinds, z), _errors(problem, tr, z, fixed, data), var, J_theta, residual(z, w), rows,
+            jnp.stack(steps), jnp.stack(ok))
 
 
 def _check_window(window, maneuvers) -> int:
@@ -142,10 +148,13 @@ def _data(model: Model, m: Maneuver, window: int, derivatives) -> _Data:
     absent = [u for u in model.inputs if u not in m.inputs]
     if absent:
         raise ValueError(f"maneuver {m.name!r}: input(s) {absent} missing")
+    derived = _derivative_channels(model, m, derivatives)
+    # As estimate does: a dead (constant) sensor, or one float64 cannot weigh, is refused.
+    _check_channels(m, sorted({channels[s] for s in model.states} | {c for c in derived.values() if c in m.outputs}))
     Y = jnp.asarray(np.column_stack([m[channels[s]] for s in model.states]), jnp.float64)
     X = Y if window == 1 else savitzky_golay(Y, m.dt, window)[0]
     Xdot = (X[1:] - X[:-1]) / m.dt  # the central difference at the half samples
-    for s, c in _derivative_channels(model, m, derivatives).items():
+    for s, c in derived.items():
         measured = jnp.asarray(m[c], jnp.float64)
         Xdot = Xdot.at[:, model.states.index(s)].set(0.5 * (measured[1:] + measured[:-1]))
     U = jnp.asarray(np.column_stack([m.inputs[u] for u in model.inputs]), jnp.float64)
@@ -176,7 +185,12 @@ def equation_error(
     ``qdot``), or as ``derivatives={"q": "qdot_meas"}`` names them.  The parameters
     minimise Σ eᵀR⁻¹e of those equation errors e, R their variances, re-estimated
     between fits (optimistix Gauss-Newton, forward-mode Jacobian; bounds kept by the
-    same transform as :func:`estimate`).
+    same transform as :func:`estimate`).  There are four fits, each of at most
+    ``max_iterations`` Gauss-Newton steps to the relative tolerance ``rtol``:
+    ``result.iterations`` counts the steps of all four, and the result's stage sets it
+    against 4 × ``max_iterations`` (its message lists the steps of each fit).  A state
+    or derivative channel that is constant over a maneuver (a dead sensor) is refused,
+    as :func:`estimate` refuses it.
 
     Returns an :class:`EstimationResult` whose "outputs" are the state equations
     (``<state>_dot``), residuals the equation errors (N - 1 per maneuver), CR std
@@ -233,10 +247,14 @@ def _result(model, ms, problem, values, theta0, tr, out, data, max_iterations) -
         corr = cov / np.outer(std, std)
         rel = 100.0 * std / np.abs(theta)
     np.fill_diagonal(corr, 1.0)
-    status = Status.SINGULAR if singular else Status.CONVERGED if bool(ok) else Status.MAX_ITERATIONS
+    # The last fit decides: the earlier ones only set its equation weights.
+    status = Status.SINGULAR if singular else Status.CONVERGED if bool(ok[-1]) else Status.MAX_ITERATIONS
     message = f"equation error: {status.message}" + (f": {', '.join(singular)}" if singular else "")
     if on_bounds:
         message += "; on a bound: " + ", ".join(f"{n} ({b})" for n, b in on_bounds.items())
+    steps = [int(s) for s in steps]
+    message += (f"; Gauss-Newton steps: {'+'.join(map(str, steps))} in {len(steps)} fits (re-weighted), "
+                f"of at most {max_iterations} each")
     thetas = np.vstack([theta0] + [np.asarray(t) for t, _, _ in rows])
     costs = np.array([math.nan] + [float(c) for _, c, _ in rows])
     k = len(rows) + 1
@@ -256,8 +274,9 @@ def _result(model, ms, problem, values, theta0, tr, out, data, max_iterations) -
         correlation=corr, information=np.asarray(info), R=np.diag(var), outputs=eqs,
         maneuvers=tuple(m.name for m in ms), residuals=es,
         model_outputs=tuple(np.asarray(d.Xdot) - e for d, e in zip(data, es)),
-        iterations=int(steps), history=history,
-        stages=(StageRecord("equation error", (), max_iterations, int(steps), status.value, message),),
+        iterations=sum(steps), history=history,
+        # Every fit may take max_iterations steps: the count is set against what all of them allow.
+        stages=(StageRecord("equation error", (), len(steps) * max_iterations, sum(steps), status.value, message),),
         coupling="equation error", status=status, message=message,
         std_corrected=dict(zip(free, std_c.tolist())), maneuver_std_corrected={m.name: {} for m in ms},
         on_bounds=on_bounds, cr_removed=removed,

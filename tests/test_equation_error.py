@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import helpers as H
 import ped_jax as pj
 from ped_jax import _equation_error as EE
 from ped_jax.examples import UNSTABLE_TRUTH, unstable_linear_maneuver, unstable_linear_model
@@ -85,6 +86,36 @@ def test_bad_input_names_the_field(noisy):
         pj.equation_error(model, noisy, start={"Xx": 1.0})
     with pytest.raises(TypeError, match="model: expected a ped_jax.Model"):
         pj.equation_error("model", noisy)
+
+
+def _stable_3211(n=120, seed=0):
+    """A 3211 record of the two-state alpha, q model (H.stable_model), 120 samples, with sensor noise."""
+    return H.with_noise(H.stable_maneuver(n=n, dt=0.05), {"alpha": 1e-4, "q": 1e-3}, seed)
+
+
+def test_a_dead_state_channel_is_refused_as_estimate_refuses_it():
+    model, m = H.stable_model(), _stable_3211()
+    dead = m.with_outputs({"alpha": np.full(m.n_samples, 0.05)})  # a vane stuck at 0.05 rad
+    msg = (r"maneuver 'stable seed 0': channel 'alpha' is constant \(0.05\) over the whole maneuver: "
+           "a dead sensor carries no information")
+    with pytest.raises(ValueError, match=msg):
+        pj.estimate(model, dead)
+    # was: converged, Za -0.01 +- 0.03 for a truth of -1.5, Zde +1.6 for -0.2
+    with pytest.raises(ValueError, match=msg):
+        pj.equation_error(model, dead)
+    flat = m.with_outputs({"q_dot": np.zeros(m.n_samples)})  # a dead measured derivative, too
+    with pytest.raises(ValueError, match="channel 'q_dot' is constant \\(0\\)"):
+        pj.equation_error(model, flat)
+
+
+def test_the_schedule_counts_the_steps_of_every_fit_against_what_they_allow():
+    r = pj.equation_error(H.stable_model(), _stable_3211(), max_iterations=2)
+    (stage,) = r.stages
+    steps = [int(s) for s in stage.message.split("Gauss-Newton steps: ")[1].split()[0].split("+")]
+    assert len(steps) == EE.REWEIGHTINGS and all(1 <= s <= 2 for s in steps), stage.message
+    # was: "schedule: equation error 8/2": the steps of all four fits against the maximum of one
+    assert r.iterations == stage.iterations == sum(steps) <= stage.max_iterations == EE.REWEIGHTINGS * 2
+    assert f"schedule: equation error {sum(steps)}/{EE.REWEIGHTINGS * 2} ({r.status.value})" in r.summary()
 
 
 @pytest.mark.skipif(not RECORD, reason="PED_JAX_HFB320 is not set (the HFB-320 record is optional)")
