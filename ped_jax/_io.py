@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import json
 import math
 import os
@@ -422,7 +423,7 @@ def load_npz(
 
 
 def save_npz(maneuver: Maneuver, path: str | os.PathLike, time: str = "time") -> Path:
-    """Write ``maneuver`` to an ``.npz`` that :func:`load_npz` reads back as it was."""
+    """Write ``maneuver`` to an ``.npz`` that :func:`load_npz` reads back as it was (atomically)."""
     if not isinstance(maneuver, Maneuver):
         raise TypeError(f"save_npz: expected a Maneuver, got {type(maneuver).__name__}")
     if time in maneuver.channels:
@@ -431,10 +432,9 @@ def save_npz(maneuver: Maneuver, path: str | os.PathLike, time: str = "time") ->
             "units": dict(maneuver.units), "name": maneuver.name,
             "initial_state": dict(maneuver.initial_state)}
     arrays = {time: maneuver.time, **maneuver.inputs, **maneuver.outputs}
-    path = Path(path)
-    with open(path, "wb") as f:
-        np.savez(f, **arrays, **{_NPZ_META: np.array(json.dumps(meta))})
-    return path
+    buf = io.BytesIO()
+    np.savez(buf, **arrays, **{_NPZ_META: np.array(json.dumps(meta))})
+    return write_atomic(path, buf.getvalue())
 
 
 def _umask() -> int:
@@ -449,10 +449,14 @@ _UMASK = _umask()  # read once, at import: setting it is process-wide
 def write_atomic(path: str | os.PathLike, data: str | bytes) -> Path:
     """Write ``data`` to ``path`` complete or not at all: a temporary file beside it, then a rename.
 
-    An interrupted or failed write leaves ``path`` as it was and no temporary file.
+    An interrupted or failed write leaves ``path`` as it was and no temporary file.  An
+    ``OSError`` (of the same kind) names ``path`` and what is wrong, never the temporary file.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    except OSError as err:
+        raise _write_error(path, err, _folder_problem(path.parent, err)) from None
     try:
         with os.fdopen(fd, "wb") as f:
             os.fchmod(f.fileno(), 0o666 & ~_UMASK)  # as open() would create it, not mkstemp's 0600
@@ -460,11 +464,28 @@ def write_atomic(path: str | os.PathLike, data: str | bytes) -> Path:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(err, OSError):
+            why = "it is a directory" if path.is_dir() else (err.strerror or str(err))
+            raise _write_error(path, err, why) from None
         raise
     return path
+
+
+def _folder_problem(folder: Path, err: OSError) -> str:
+    if not folder.exists():
+        return f"the folder {os.fspath(folder)!r} does not exist"
+    if not folder.is_dir():
+        return f"{os.fspath(folder)!r} is not a folder"
+    return f"cannot create a file in the folder {os.fspath(folder)!r} ({err.strerror or err})"
+
+
+def _write_error(path: Path, err: OSError, why: str) -> OSError:
+    new = type(err)(f"file {os.fspath(path)!r}: cannot write it: {why}")
+    new.errno = err.errno  # kept for callers that test it; strerror stays unset so str() is the message
+    return new
 
 
 # -- text files -----------------------------------------------------------------------------
@@ -672,7 +693,7 @@ def load_ascii(
 
 
 def save_csv(maneuver: Maneuver, path: str | os.PathLike, time: str = "t", delimiter: str = ",") -> Path:
-    """Write ``maneuver`` as CSV (header ``name [unit]``, full float precision).
+    """Write ``maneuver`` as CSV (header ``name [unit]``, full float precision), atomically.
 
     :func:`load_csv` reads it back with the same values and units.
     """
@@ -684,10 +705,9 @@ def save_csv(maneuver: Maneuver, path: str | os.PathLike, time: str = "t", delim
     units = {time: maneuver.units.get(time, "s"), **maneuver.units}
     header = [f"{n} [{units[n]}]" if units.get(n) else n for n in names]
     cols = [maneuver.time] + [maneuver[c] for c in names[1:]]
-    path = Path(path)
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f, delimiter=delimiter)
-        w.writerow(header)
-        for k in range(maneuver.n_samples):
-            w.writerow([repr(float(c[k])) for c in cols])
-    return path
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf, delimiter=delimiter)
+    w.writerow(header)
+    for k in range(maneuver.n_samples):
+        w.writerow([repr(float(c[k])) for c in cols])
+    return write_atomic(path, buf.getvalue())

@@ -282,3 +282,27 @@ def test_angle_warning_from_file_names_the_line(tmp_path):
     p = _csv(tmp_path, "t,alpha\n0,1\n0.1,2\n0.2,6.5\n")
     with pytest.warns(UserWarning, match=re.escape("bad.csv': angle channel 'alpha' reaches 6.5 at line 4")):
         pj.load_csv(p, [], ["alpha"])
+
+
+# -- issue 28: files that are not what the loader reads, and writing into a missing folder -------------
+def test_writing_into_a_missing_folder_names_the_folder(man, tmp_path):
+    result = pj.estimate(H.stable_model(), man, schedule=[("coupled", 2)])
+    missing, a_file = tmp_path / "no such folder", _write(tmp_path / "notes.txt", "")
+    writers = {"x.json": lambda p: result.to_json(p) and p, "x.csv": lambda p: pj.save_csv(man, p),
+               "x.npz": lambda p: pj.save_npz(man, p)}
+    for name, write in writers.items():
+        # was (to_json): "[Errno 2] No such file or directory: '.../no such folder/.x.json.k3j2_8.part'"
+        with pytest.raises(FileNotFoundError, match=re.escape(f"file '{missing / name}': cannot write it: "
+                                                              f"the folder '{missing}' does not exist")) as err:
+            write(missing / name)
+        assert ".part" not in str(err.value)
+        with pytest.raises(NotADirectoryError, match=re.escape(f"'{a_file}' is not a folder")):
+            write(a_file / name)
+        with pytest.raises(IsADirectoryError, match=re.escape(f"file '{tmp_path}': cannot write it: it is a "
+                                                              f"directory")) as err:
+            write(tmp_path)
+        assert ".part" not in str(err.value)
+        assert write(tmp_path / name) == tmp_path / name  # and it writes where the folder exists
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt", "x.csv", "x.json", "x.npz"]
+    _same(man, pj.load_csv(tmp_path / "x.csv", ["de"], ["alpha", "q"]))
+    _same(man, pj.load_npz(tmp_path / "x.npz"))
