@@ -22,6 +22,7 @@ to convert on loading.
 from __future__ import annotations
 
 import contextlib
+import codecs
 import csv
 import io
 import json
@@ -30,6 +31,8 @@ import os
 import re
 import tempfile
 import warnings
+import zipfile
+import zlib
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
@@ -377,13 +380,7 @@ def load_npz(
     state, used where the arguments are not given.  Rows in errors: 0-based samples.
     """
     source = _source(path)
-    try:
-        npz = np.load(os.fspath(path), allow_pickle=False)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{source}: not found") from None
-    except (OSError, ValueError) as err:
-        raise ValueError(f"{source}: not a readable .npz file ({err})") from None
-    with npz:
+    with _open_npz(path, source) as npz:
         keys = list(npz.files)
         meta = {}
         if _NPZ_META in keys:
@@ -403,7 +400,7 @@ def load_npz(
             key = columns.get(ch, ch)
             if key not in keys:
                 raise ValueError(f"{source}: channel {ch!r}: no array {key!r}; arrays are {keys}")
-            a = npz[key]
+            a = _npz_array(npz, key, f"{source}: channel {ch!r}: array {key!r}")
             if a.ndim != 1:
                 raise ValueError(f"{source}: channel {ch!r}: array {key!r} has shape {a.shape}, expected 1-D")
             try:
@@ -420,6 +417,67 @@ def load_npz(
             chans[c] = a
     return _build(source, time, t, chans, _sample_row, inputs, outputs, units, t_start, t_end,
                   name, initial_state, scale, time_tolerance)
+
+
+_ZIP_SIGNATURES = (b"PK\x03\x04", b"PK\x05\x06")  # what np.load opens as an .npz archive
+_NPY_MAGIC = b"\x93NUMPY"
+
+
+def _open_npz(path, source: str):
+    """The archive, or an error saying what the file is instead (NumPy would try it as a pickle)."""
+    try:
+        with open(os.fspath(path), "rb") as f:
+            head = f.read(4096)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{source}: not found") from None
+    except IsADirectoryError:
+        raise ValueError(f"{source}: is a directory, not a data file") from None
+    except OSError as err:
+        raise ValueError(f"{source}: cannot be read ({err.strerror or err})") from None
+    if not head.startswith(_ZIP_SIGNATURES):
+        raise ValueError(f"{source}: {_not_npz(head)}")
+    try:
+        return np.load(os.fspath(path), allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        raise ValueError(f"{source}: is a damaged or truncated .npz archive ({err})") from None
+
+
+def _not_npz(head: bytes) -> str:
+    if not head:
+        return "is empty, not an .npz archive"
+    if head.startswith(_NPY_MAGIC):
+        return ("holds one NumPy array (.npy), not an .npz archive of named arrays: read it with np.load "
+                "and pass it to from_arrays")
+    line = _first_text_line(head)
+    if line is None:
+        return "not an .npz archive (not a zip file)"
+    return (f"not an .npz archive: it looks like a text file ({line}); read it with load_csv (delimited "
+            "columns under a header row) or load_ascii (whitespace-separated columns)")
+
+
+def _first_text_line(head: bytes) -> str | None:
+    """'line k: text' of the first non-blank line, if ``head`` reads as UTF-8 text."""
+    if b"\x00" in head:
+        return None
+    try:
+        text = codecs.getincrementaldecoder("utf-8-sig")().decode(head)  # a cut last character is fine
+    except UnicodeDecodeError:
+        return None
+    for k, ln in enumerate(text.splitlines()):
+        if ln.strip():
+            return f"line {k + 1}: {ln.strip()[:60]!r}"
+    return "blank lines only"
+
+
+def _npz_array(npz, key: str, what: str) -> np.ndarray:
+    try:
+        return npz[key]
+    except ValueError as err:
+        if "allow_pickle" in str(err):  # NumPy's advice to unpickle is not ours to pass on
+            raise ValueError(f"{what} holds Python objects, not numbers") from None
+        raise ValueError(f"{what} cannot be read ({err})") from None
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as err:
+        raise ValueError(f"{what} cannot be read: the archive is damaged ({err})") from None
 
 
 def save_npz(maneuver: Maneuver, path: str | os.PathLike, time: str = "time") -> Path:

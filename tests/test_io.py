@@ -306,3 +306,31 @@ def test_writing_into_a_missing_folder_names_the_folder(man, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt", "x.csv", "x.json", "x.npz"]
     _same(man, pj.load_csv(tmp_path / "x.csv", ["de"], ["alpha", "q"]))
     _same(man, pj.load_npz(tmp_path / "x.npz"))
+
+
+def test_npz_loader_on_other_files_says_what_they_are(tmp_path):
+    cases = {
+        "m.csv": (CSV.encode(), r"m\.csv': not an \.npz archive: it looks like a text file \(line 1: "
+                                r"'t,de,alpha,q'\); read it with load_csv .* or load_ascii"),
+        "empty.npz": (b"", r"empty\.npz': is empty, not an \.npz archive"),
+        "png.npz": (b"\x89PNG\r\n\x1a\n\x00\x00\xff", r"png\.npz': not an \.npz archive \(not a zip file\)"),
+    }
+    for name, (content, problem) in cases.items():
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(ValueError, match=problem) as err:  # was: NumPy's advice to pass allow_pickle=True
+            pj.load_npz(tmp_path / name, [], ["q"])
+        assert "pickle" not in str(err.value)
+    good = pj.save_npz(pj.Maneuver([0, 1], {}, {"a": [1, 2]}), tmp_path / "a.npz").read_bytes()
+    (tmp_path / "cut.npz").write_bytes(good[: len(good) // 2])
+    with pytest.raises(ValueError, match=r"cut\.npz': is a damaged or truncated \.npz archive"):  # was: BadZipFile
+        pj.load_npz(tmp_path / "cut.npz", [], ["a"])
+    np.save(tmp_path / "one.npy", np.zeros(3))
+    with pytest.raises(ValueError, match=r"one\.npy': holds one NumPy array \(\.npy\), not an \.npz archive"):
+        pj.load_npz(tmp_path / "one.npy", [], ["a"])  # was: TypeError from the context manager
+    (tmp_path / "d.npz").mkdir()
+    with pytest.raises(ValueError, match=r"d\.npz': is a directory, not a data file"):
+        pj.load_npz(tmp_path / "d.npz", [], ["a"])
+    np.savez(tmp_path / "obj.npz", t=np.arange(2.0), a=np.array([1, None], dtype=object))
+    with pytest.raises(ValueError, match=r"obj\.npz': channel 'a': array 'a' holds Python objects, not numbers") as err:
+        pj.load_npz(tmp_path / "obj.npz", [], ["a"], time="t")
+    assert "pickle" not in str(err.value)
