@@ -66,6 +66,16 @@ def _channel_list(field: str, names) -> tuple[str, ...]:
     return names
 
 
+def _how_often(n: int) -> str:
+    return "twice" if n == 2 else f"{n} times"
+
+
+def _and(numbers) -> str:
+    """'3 and 5', '2, 3 and 5'."""
+    words = [str(k) for k in numbers]
+    return ", ".join(words[:-1]) + " and " + words[-1]
+
+
 def _looks_like_angle(name: str, unit: str | None) -> bool:
     u = (unit or "").strip().lower()
     if u == "rad":
@@ -335,6 +345,10 @@ def from_dataframe(
     def get(ch: str, label) -> np.ndarray:
         if label not in labels:
             raise ValueError(f"{source}: channel {ch!r}: no column {label!r}; columns are {labels}")
+        where = [j for j, lab in enumerate(labels) if lab == label]
+        if len(where) > 1:
+            raise ValueError(f"{source}: channel {ch!r}: column label {label!r} appears {_how_often(len(where))}, "
+                             f"at positions {_and(where)} (0-based)")
         try:
             return np.asarray(df[label].to_numpy(dtype=np.float64), dtype=np.float64)
         except (TypeError, ValueError) as err:
@@ -591,7 +605,8 @@ def _parse_table(source: str, rows: list[tuple[int, list[str]]], cols: dict[str,
     return out
 
 
-def _column_index(source: str, ch: str, spec, ncols: int, header: list[str] | None) -> int:
+def _column_index(source: str, ch: str, spec, ncols: int, header: list[str] | None,
+                  header_line: int | None = None) -> int:
     """0-based column index of channel ``ch`` from a header name or a 1-based number."""
     if isinstance(spec, bool) or not isinstance(spec, (str, int, np.integer)):
         raise TypeError(f"{source}: columns[{ch!r}] must be a header name or a 1-based column number, "
@@ -605,12 +620,13 @@ def _column_index(source: str, ch: str, spec, ncols: int, header: list[str] | No
         raise ValueError(f"{source}: channel {ch!r}: the file has no header, so its column must be a "
                          f"1-based number, got {spec!r}")
     names = [_split_unit(h)[0] for h in header]
-    for j, h in enumerate(header):
-        if h.strip() == spec:
-            return j
-    for j, n in enumerate(names):
-        if n == spec:
-            return j
+    found = [j for j, (h, n) in enumerate(zip(header, names)) if h.strip() == spec or n == spec]
+    if len(found) > 1:  # 'q' and 'q [deg/s]' are both named q
+        raise ValueError(f"{source}: channel {ch!r}: the header (line {header_line}) names column {spec!r} "
+                         f"{_how_often(len(found))}, as columns {_and(j + 1 for j in found)}; rename one or "
+                         "give the channel's column by its 1-based number (columns=)")
+    if found:
+        return found[0]
     raise ValueError(f"{source}: missing channel {ch!r}: no column {spec!r} in the header {names}")
 
 
@@ -672,9 +688,9 @@ def load_csv(
     if not rows:
         raise ValueError(f"{source}: no data rows after the header (line {hline})")
     ncols = len(header)
-    cols = {time_name: _column_index(source, time_name, time_spec, ncols, header)}
+    cols = {time_name: _column_index(source, time_name, time_spec, ncols, header, hline)}
     for c in inputs + outputs:
-        cols[c] = _column_index(source, c, columns.get(c, c), ncols, header)
+        cols[c] = _column_index(source, c, columns.get(c, c), ncols, header, hline)
     header_units = {c: u for c in cols if (u := _split_unit(header[cols[c]])[1])}
     data = _parse_table(source, rows, cols, ncols, f"the header (line {hline})",
                         lambda j: f"column {j + 1} {header[j].strip()!r}")

@@ -334,3 +334,30 @@ def test_npz_loader_on_other_files_says_what_they_are(tmp_path):
     with pytest.raises(ValueError, match=r"obj\.npz': channel 'a': array 'a' holds Python objects, not numbers") as err:
         pj.load_npz(tmp_path / "obj.npz", [], ["a"], time="t")
     assert "pickle" not in str(err.value)
+
+
+def test_header_naming_a_column_twice_is_an_error(tmp_path):
+    p = _csv(tmp_path, "t,de,q,alpha,q [deg/s]\n0,0,1,0.1,2\n0.1,0,1,0.1,2\n0.2,0,1,0.1,2\n")
+    with pytest.raises(ValueError, match=re.escape("bad.csv': channel 'q': the header (line 1) names column "
+                                                   "'q' twice, as columns 3 and 5")):
+        pj.load_csv(p, ["de"], ["q"])  # was: accepted, column 3 used
+    twice_t = _csv(tmp_path, "# t twice\nt,t,q\n0,0,1\n0.1,0.1,1\n", name="tt.csv")
+    with pytest.raises(ValueError, match=r"tt\.csv': channel 't': the header \(line 2\) names column 't' twice"):
+        pj.load_csv(twice_t, [], ["q"])
+    # a number or the full header text names one of them; an unused column may hold anything
+    np.testing.assert_array_equal(pj.load_csv(p, ["de"], ["q"], columns={"q": 5})["q"], [2, 2, 2])
+    np.testing.assert_array_equal(pj.load_csv(p, ["de"], ["q"], columns={"q": "q [deg/s]"})["q"], [2, 2, 2])
+    np.testing.assert_array_equal(pj.load_csv(p, ["de"], ["alpha"])["alpha"], [0.1, 0.1, 0.1])
+
+
+def test_dataframe_labelling_a_column_twice_is_an_error():
+    class Frame:  # pandas allows duplicate column labels; df[label] then holds both
+        columns = ["t", "q", "de", "q"]
+        index = [0, 1, 2]
+
+        def __getitem__(self, k):
+            return _Col([0.0, 0.1, 0.2])
+
+    with pytest.raises(ValueError, match=re.escape("DataFrame 'maneuver': channel 'q': column label 'q' "
+                                                   "appears twice, at positions 1 and 3 (0-based)")):
+        pj.from_dataframe(Frame(), ["de"], ["q"])
