@@ -747,6 +747,7 @@ def load_ascii(
             if k >= skip_rows and ln.strip() and not (comment and ln.lstrip().startswith(comment))]
     if not rows:
         raise ValueError(f"{source}: no data rows")
+    _refuse_delimited(source, [(ln, lines[ln - 1]) for ln, _ in rows[:2]])
     ncols = len(rows[0][1])
     cols = {}
     for c in (time_name,) + inputs + outputs:
@@ -764,6 +765,37 @@ def load_ascii(
     return _build(source, time_name, t, data, lambda k: f"line {lines_of[k]}", inputs, outputs,
                   units, t_start, t_end, Path(path).stem if name is None else name,
                   initial_state, scale, time_tolerance)
+
+
+_DELIMITERS = {",": "comma", ";": "semicolon"}  # tabs are whitespace: load_ascii reads them
+
+
+def _refuse_delimited(source: str, first: list[tuple[int, str]]) -> None:
+    """A comma/semicolon-separated file (first data lines given) is load_csv's, not load_ascii's."""
+    (line, text), later = first[0], first[1:]
+    for d, kind in _DELIMITERS.items():
+        use = "load_csv" if d == "," else f"load_csv(..., delimiter={d!r})"
+        if _numbers_split_at(text, d):
+            raise ValueError(f"{source}: line {line} looks {kind}-separated ({text.strip()[:60]!r}), but "
+                             f"load_ascii reads columns separated by whitespace: use {use}, after you add a "
+                             "header line naming the columns (load_csv reads the first line as the header)")
+        if later and _numbers_split_at(later[0][1], d) and text.count(d) == later[0][1].count(d):
+            raise ValueError(f"{source}: the file looks {kind}-separated with a header (line {line}: "
+                             f"{text.strip()[:60]!r}), but load_ascii reads whitespace-separated columns "
+                             f"without a header: use {use}, which reads the header names")
+
+
+def _numbers_split_at(text: str, d: str) -> bool:
+    """Whether ``text`` is 2 or more numbers separated by ``d`` (a decimal comma is not)."""
+    parts = text.split(d)
+    if len(parts) < 2 or not any(p.strip() for p in parts):
+        return False
+    try:
+        for p in parts:
+            _number(p)
+    except ValueError:
+        return False
+    return True
 
 
 def save_csv(maneuver: Maneuver, path: str | os.PathLike, time: str = "t", delimiter: str = ",") -> Path:

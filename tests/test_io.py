@@ -361,3 +361,23 @@ def test_dataframe_labelling_a_column_twice_is_an_error():
     with pytest.raises(ValueError, match=re.escape("DataFrame 'maneuver': channel 'q': column label 'q' "
                                                    "appears twice, at positions 1 and 3 (0-based)")):
         pj.from_dataframe(Frame(), ["de"], ["q"])
+
+
+@pytest.mark.parametrize("text, kind", [("0.0,0,1\n0.1,0,1\n0.2,0,1\n", "comma"),
+                                        ("0.0, 0, 1\n0.1, 0, 1\n", "comma"),
+                                        ("0.0;0;1\n0.1;0;1\n", "semicolon")])
+def test_ascii_on_a_delimited_file_points_to_load_csv(tmp_path, text, kind):
+    a = _write(tmp_path / "c.txt", "# no header\n" + text)
+    # was: "channel 'de': column 2 is out of range; the file has 1 columns" (or "'0.0,' is not a number")
+    with pytest.raises(ValueError, match=rf"c\.txt': line 2 looks {kind}-separated .*, but load_ascii reads "
+                                         r"columns separated by whitespace: use load_csv.*add a header line"):
+        pj.load_ascii(a, {"t": 1, "de": 2, "q": 3}, ["de"], ["q"])
+
+
+def test_ascii_on_a_csv_file_with_a_header_points_to_load_csv(tmp_path):
+    with pytest.raises(ValueError, match=r"bad\.csv': the file looks comma-separated with a header \(line 1: "
+                                         r"'t,de,alpha,q'\).*use load_csv, which reads the header names"):
+        pj.load_ascii(_csv(tmp_path), {"t": 1, "de": 2, "q": 4}, ["de"], ["q"])
+    # decimal commas in whitespace-separated columns are not a delimiter: the number is refused as before
+    with pytest.raises(ValueError, match=r"line 1: '0,0' is not a number"):
+        pj.load_ascii(_write(tmp_path / "d.asc", "0,0 1,5\n0,1 1,5\n"), {"t": 1, "y": 2}, [], ["y"])
