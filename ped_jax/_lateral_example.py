@@ -186,6 +186,9 @@ def lateral_gust_maneuver(seed: int = 0, rms_deg: float = 0.3, tau: float = 1.0,
             raise ValueError(f"{field}: must be > 0, got {v}")
     if sigma < 0:
         raise ValueError(f"rms_deg: must be >= 0, got {rms_deg}")
+    if duration < 16.0:
+        raise ValueError(f"duration: must be >= 16 s, got {duration:g} s: the record holds the aileron 3-2-1-1 "
+                         "(1 to 8 s) and the rudder doublet (12 to 16 s)")
     std = {**LATERAL_NOISE, **dict(noise or {})}
     t, da = inputs.multistep_3211(math.radians(aileron_deg), 1.0, dt=dt, t_start=1.0, duration=duration)
     dr = inputs.doublet(math.radians(rudder_deg), 2.0, t=t, t_start=12.0)[1]

@@ -30,9 +30,10 @@ STATES = ("alpha", "q", "theta")
 def multistep_3211(t, t_start=0.2, unit=0.3, amplitude=1.0):
     """A 3-2-1-1 multistep on the times ``t``: +A for 3 units, -A for 2, +A for 1, -A for 1.
 
-    :func:`ped_jax.inputs.multistep_3211` sampled on ``t`` (its ``u``).
+    :func:`ped_jax.inputs.multistep_3211` sampled on ``t`` (its ``u``), cut where ``t`` ends
+    (a short record of a longer input), which ``inputs`` refuses.
     """
-    return inputs.multistep_3211(amplitude, unit, t=t, t_start=t_start)[1]
+    return inputs._sampled_multistep((3, 2, 1, 1), amplitude, unit, t, t_start)
 
 
 def unstable_linear_model(params: dict | None = None) -> LinearModel:

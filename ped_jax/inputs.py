@@ -56,7 +56,8 @@ def multistep(pattern: Sequence[float] | str, amplitude: float, step: float, *, 
         t_start: when the first step begins [s]; the input is zero before.
         duration: the length of the record [s]; default: the input's end plus as long
             again, for the free response (not with ``t``).
-        t: sample on these times instead of ``dt`` and ``duration``.
+        t: sample on these times instead of ``dt`` and ``duration``; like ``duration`` they must
+            cover the input (from ``t_start`` to its end), with a time in every step.
 
     Returns:
         ``(t, u)``: the times [s] and the input, float64 arrays of equal length.
@@ -68,11 +69,42 @@ def multistep(pattern: Sequence[float] | str, amplitude: float, step: float, *, 
     edges = t0 + unit * np.cumsum(np.r_[0.0, lengths])
     given = t is not None
     t = _times(dt, duration, t, edges[-1], 2 * edges[-1] - t0, shortest=unit)
-    tol = 0.0 if given else _EDGE_TOL * float(dt)
+    if given:
+        _check_span(t, t0, edges[-1], unit)
+    return t, _levels(t, edges, amp, 0.0 if given else _EDGE_TOL * float(dt), every_step=given)
+
+
+def _sampled_multistep(pattern, amplitude: float, step: float, t, t_start: float) -> np.ndarray:
+    """The multistep's levels at the times ``t`` as they are, cut where they end or begin.
+
+    For a record cut from a longer input (``examples.multistep_3211``, as it always was); the
+    public functions refuse such times.
+    """
+    lengths = _pattern(pattern)
+    edges = _non_negative("t_start", t_start) + _positive("step", step) * np.cumsum(np.r_[0.0, lengths])
+    t = _times(None, None, t, edges[-1], edges[-1], shortest=step)
+    return _levels(t, edges, real_number("amplitude", amplitude), 0.0, every_step=False)
+
+
+def _levels(t: np.ndarray, edges: np.ndarray, amp: float, tol: float, every_step: bool) -> np.ndarray:
     u = np.zeros_like(t)
-    for k in range(lengths.size):
-        u[(t >= edges[k] - tol) & (t < edges[k + 1] - tol)] = amp * (1.0 if k % 2 == 0 else -1.0)
-    return t, u
+    for k in range(edges.size - 1):
+        level = (t >= edges[k] - tol) & (t < edges[k + 1] - tol)
+        if every_step and not level.any():  # on the grid of dt every step has samples
+            raise ValueError(f"t: no time falls in the step of pattern[{k}] ({edges[k]:g} s <= t < "
+                             f"{edges[k + 1]:g} s): the times are too sparse for the input")
+        u[level] = amp * (1.0 if k % 2 == 0 else -1.0)
+    return u
+
+
+def _check_span(t: np.ndarray, start: float, end: float, unit: float) -> None:
+    """Given times must cover the input from ``start`` to ``end``, as ``duration`` must."""
+    tol = 1e-9 * max(abs(end), unit)
+    if t.max() < end - tol:
+        raise ValueError(f"t: the times end at {t.max():g} s, before the input does (at {end:g} s; "
+                         f"it starts at t_start = {start:g} s)")
+    if t.min() > start + tol:
+        raise ValueError(f"t: the times start at {t.min():g} s, after the input begins (t_start = {start:g} s)")
 
 
 def multistep_3211(amplitude: float, step: float, **timing) -> tuple[np.ndarray, np.ndarray]:

@@ -154,3 +154,32 @@ def test_bad_multisine_arguments_name_the_argument(kw, field):
     args = dict(n_inputs=2, amplitude=1.0, f_min=0.1, f_max=1.5, period=20.0, dt=0.02) | kw
     with pytest.raises(ValueError, match=rf"^{field}: "):
         inputs.multisine(**args)
+
+
+SHAPES = [(inputs.multistep_3211, "3211"), (inputs.multistep_211, "211"), (inputs.doublet, "doublet"),
+          (inputs.pulse, "pulse"), (lambda a, s, **kw: inputs.multistep((2, 3), a, s, **kw), "multistep")]
+
+
+@pytest.mark.parametrize("fn, name", SHAPES)
+def test_given_times_that_cut_the_input_short_are_refused(fn, name):
+    t = np.arange(50) * 0.1  # 0 ... 4.9 s; the same requests with duration= are refused
+    with pytest.raises(ValueError, match=r"^t: the times end at 4\.9 s, before the input does \(at \d"):
+        fn(1.0, 0.5, t=t, t_start=10.0)  # was: zeros, the input starts after the last sample
+    with pytest.raises(ValueError, match=r"^t: the times end at 4\.9 s, before the input does \(at \d"):
+        fn(1.0, 0.5, t=t, t_start=4.5)  # was: cut at the end
+    with pytest.raises(ValueError, match=r"^t: the times start at 10 s, after the input begins \(t_start = 1 s\)"):
+        fn(1.0, 0.5, t=t + 10.0, t_start=1.0)  # was: zeros, the input is over before the first time
+    with pytest.raises(ValueError, match=r"^t: no time falls in the step of pattern\[0\] \(1 s <= t < [\d.]+ s\): the "
+                                         r"times are too sparse"):
+        fn(1.0, 0.5, t=np.array([0.0, 0.9, 9.0]), t_start=1.0)  # was: that step missing
+    whole = np.arange(101) * 0.05  # up to 5 s: an input that ends on the last time fits
+    _, u = fn(1.0, 0.5, t=whole, t_start=5.0 - 0.5 * {"3211": 7, "211": 4, "doublet": 2, "pulse": 1,
+                                                         "multistep": 5}[name])
+    assert u[0] == 0.0 and u[-1] == 0.0 and np.abs(u).max() == 1.0
+    # examples.multistep_3211 samples a short record of a longer input, cut as it always was
+    np.testing.assert_array_equal(pj.examples.multistep_3211(t, 4.5, 0.5), _old_multistep_3211(t, 4.5, 0.5))
+
+
+def test_the_gust_record_refuses_a_duration_that_cuts_its_inputs():
+    with pytest.raises(ValueError, match=r"duration: must be >= 16 s, got 14 s.*rudder doublet"):
+        pj.examples.lateral_gust_maneuver(duration=14.0)
