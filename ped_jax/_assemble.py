@@ -7,7 +7,7 @@ import numpy as np
 from ._integrate import UNNAMED
 from ._per_maneuver import qualified
 from ._problem import describe_divergence, split_qualified
-from ._residuals import coloured_information, covariance, diagnose, sandwich
+from ._residuals import coloured_information, covariance, diagnose, projection_corrected, sandwich
 from ._results import EstimationResult, History, StageRecord
 from ._simulate import name_divergence
 from ._status import DIVERGED, SKIPPED, Status
@@ -40,8 +40,8 @@ def to_result(setup, out, data) -> EstimationResult:
     removed.update({n: f"on its {side}: the CR bound does not apply" for n, side in on_bounds.items()
                     if n not in removed})
     if final >= 0:
-        coloured = coloured_information(J, out.r, [d.Z.shape for d in data])
-        cov, cov_c = _bounds(free, Mfi, coloured, removed)
+        shapes = [d.Z.shape for d in data]
+        cov, cov_c = _bounds(free, Mfi, coloured_information(J, out.r, shapes), removed, J, shapes)
     else:
         cov = cov_c = np.full((nf, nf), np.nan)
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
@@ -74,7 +74,7 @@ def to_result(setup, out, data) -> EstimationResult:
         coupling=setup.schedule[final][0].label if final >= 0 else "none",
         status=status, message=message, fallback=fallback, divergence=divergence,
         std_corrected=dict(zip(problem.free, std_c[:n_model].tolist())), maneuver_std_corrected=maneuver_std_c,
-        on_bounds=on_bounds, cr_removed=removed,
+        on_bounds=on_bounds, cr_removed=removed, covariance_corrected=cov_c,
         residual_diagnostics=diagnose(e, model.outputs, float(np.min([float(d.h) for d in data]))),
     )
 
@@ -162,11 +162,14 @@ def _on_bounds(free, theta, lo, hi) -> dict[str, str]:
     return out
 
 
-def _bounds(free, M, B, removed):
+def _bounds(free, M, B, removed, J=None, shapes=None):
     """The classical CR covariance M⁻¹ and the coloured-residual one M⁻¹ B M⁻¹.
 
     Parameters in ``removed`` get NaN rows and columns; the others' bounds are
     those with the removed ones held at their values (M restricted to the rest).
+    With the weighted Jacobian ``J`` and the maneuvers' ``shapes``, B (the residuals'
+    :func:`coloured_information`) gets back the noise the estimate absorbed
+    (:func:`ped_jax._residuals.projection_corrected`, over the kept parameters).
     """
     nf = len(free)
     keep = np.flatnonzero(~np.isin(np.array(free), list(removed))) if removed else np.arange(nf)
@@ -174,7 +177,8 @@ def _bounds(free, M, B, removed):
     if keep.size:
         k = np.ix_(keep, keep)
         cov[k] = covariance(M[k])
-        cov_c[k] = sandwich(cov[k], B[k])
+        Bk = B[k] if J is None else projection_corrected(B[k], np.asarray(J)[:, keep], shapes, cov[k])
+        cov_c[k] = sandwich(cov[k], Bk)
     return cov, cov_c
 
 

@@ -236,12 +236,13 @@ def _result(model, ms, problem, values, theta0, tr, out, data, max_iterations) -
     theta, es, var, J, r, rows, steps, ok = out
     free = problem.free
     info = J.T @ J
-    B = coloured_information(J, r, [d.Xdot.shape for d in data])
+    shapes = [d.Xdot.shape for d in data]
+    B = coloured_information(J, r, shapes)
     singular = _singular(free, info)
     on_bounds = _on_bounds(free, theta, np.asarray(tr.lo), np.asarray(tr.hi))
     removed = {n: "singular information matrix: not identifiable" for n in singular}
     removed.update({n: f"on its {b}: the CR bound does not apply" for n, b in on_bounds.items() if n not in removed})
-    cov, cov_c = _bounds(free, info, B, removed)
+    cov, cov_c = _bounds(free, info, B, removed, J, shapes)
     std, std_c = (np.sqrt(np.maximum(np.diag(c), 0.0)) for c in (cov, cov_c))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)
@@ -279,6 +280,7 @@ def _result(model, ms, problem, values, theta0, tr, out, data, max_iterations) -
         stages=(StageRecord("equation error", (), len(steps) * max_iterations, sum(steps), status.value, message),),
         coupling="equation error", status=status, message=message,
         std_corrected=dict(zip(free, std_c.tolist())), maneuver_std_corrected={m.name: {} for m in ms},
+        covariance_corrected=cov_c,
         on_bounds=on_bounds, cr_removed=removed,
         residual_diagnostics=diagnose(es, eqs, min(m.dt for m in ms)),
     )

@@ -7,7 +7,8 @@ amplitude ln 2/σ (σ > 0) or to half ln 2/(-σ) (σ < 0), as has the envelope o
 oscillatory one.
 
 The CR standard deviations are propagated to first order from the parameter
-covariance C of an estimate: J C Jᵀ with J = ∂q/∂θ.  J is forward mode: A(θ) and
+covariance C of an estimate (the classical one, and the one corrected for
+coloured residuals, ``result.covariance_corrected``): J C Jᵀ with J = ∂q/∂θ.  J is forward mode: A(θ) and
 ∂A/∂θ by ``jax.jacfwd`` (through the model's state equation for a nonlinear
 model), then each simple eigenvalue's derivative ∂λ/∂θ_k = wᴴ (∂A/∂θ_k) v / wᴴv
 (w, v its left and right eigenvectors: first-order perturbation theory, the rule
@@ -46,7 +47,10 @@ class Mode:
     [s] are NaN for a real mode; ``time_to_double`` [s] is NaN unless the mode is
     unstable, ``time_to_half`` [s] unless it is stable.  ``std`` maps each of
     ``QUANTITIES`` (``"real"``, ``"imag"``: the eigenvalue's parts) to its CR
-    standard deviation, NaN where not available.
+    standard deviation, NaN where not available; ``std_corrected`` the same from the
+    estimate's covariance corrected for coloured residuals (the ones to report when
+    the residuals are coloured; NaN, or empty in documents written before it, where
+    not available).
     """
 
     kind: str
@@ -58,6 +62,7 @@ class Mode:
     time_to_double: float
     time_to_half: float
     std: dict[str, float]
+    std_corrected: dict[str, float] = dataclasses.field(default_factory=dict)
     QUANTITIES: ClassVar[tuple[str, ...]] = QUANTITIES
     """The names of the quantities, the keys of ``std``."""
 
@@ -113,7 +118,8 @@ class Modes:
             "model": self.model, "states": list(self.states), "A": self.A.tolist(),
             "eigenvalues": [[float(z.real), float(z.imag)] for z in self.eigenvalues],
             "modes": [{**{f.name: getattr(m, f.name) for f in dataclasses.fields(m)},
-                       "eigenvalue": [m.eigenvalue.real, m.eigenvalue.imag], "std": dict(m.std)}
+                       "eigenvalue": [m.eigenvalue.real, m.eigenvalue.imag], "std": dict(m.std),
+                       "std_corrected": dict(m.std_corrected)}
                       for m in self.modes],
             "params": dict(self.params), "point": self.point, "propagated": list(self.propagated),
             "note": self.note,
@@ -126,7 +132,9 @@ class Modes:
         modes = tuple(Mode(kind=m["kind"], stability=m["stability"],
                            eigenvalue=complex(fl(m["eigenvalue"][0]), fl(m["eigenvalue"][1])),
                            **{q: fl(m[q]) for q in QUANTITIES[2:]},
-                           std={k: fl(v) for k, v in m["std"].items()}) for m in d["modes"])
+                           std={k: fl(v) for k, v in m["std"].items()},
+                           std_corrected={k: fl(v) for k, v in m.get("std_corrected", {}).items()})
+                       for m in d["modes"])
         return cls(model=d["model"], states=tuple(d["states"]), A=np.array(d["A"], dtype=np.float64),
                    eigenvalues=np.array([complex(fl(a), fl(b)) for a, b in d["eigenvalues"]]),
                    modes=modes, params={k: fl(v) for k, v in d["params"].items()},
@@ -157,15 +165,16 @@ def modes(model, result=None, *, params: Mapping[str, float] | None = None,
         A :class:`Modes`: ``.modes`` (each a :class:`Mode`), ``.eigenvalues``,
         ``.A``, ``.table()`` and ``.to_dict()``.
 
-    The bounds are classical, as ``result.std``: where the residuals are coloured
-    (``result.residual_diagnostics``) they are too small by about the ratio
-    ``std_corrected / std`` of the parameters that matter for the mode.
+    Each mode's ``std`` are classical, as ``result.std``; its ``std_corrected``
+    are propagated from ``result.covariance_corrected`` (the coloured-residual
+    covariance behind ``result.std_corrected``), the ones to report where the
+    residuals are coloured (``result.residual_diagnostics``).
     """
     from ._model import LinearModel, Model
 
     if not isinstance(model, Model):
         raise TypeError(f"model: expected a ped_jax Model or LinearModel, got {type(model).__name__}")
-    values, names, cov, note = _parameters(model, result, params)
+    values, names, cov, cov_c, note = _parameters(model, result, params)
     linear = isinstance(model, LinearModel)
     point = None if linear else _point(model, x, u)
     const = {k: jnp.float64(v) for k, v in values.items()}
@@ -185,7 +194,7 @@ def modes(model, result=None, *, params: Mapping[str, float] | None = None,
     lam, dlam, ill = _eigen(A, dA)
     if ill and cov is not None:
         note = "repeated eigenvalues: no first-order CR bound for their modes"
-    found = _modes(lam, dlam, cov, ill)
+    found = _modes(lam, dlam, cov, ill, cov_c)
     order = [i for m in found for i in m[1]]
     return Modes(model=model.name, states=tuple(model.states), A=A, eigenvalues=lam[order],
                  modes=tuple(m[0] for m in found), params=dict(values), point=point,
@@ -200,7 +209,8 @@ def _with_jacobian(fn):
 
 
 def _parameters(model, result, params):
-    """(values of every parameter, the names to propagate, their covariance or None, note)."""
+    """(values of every parameter, the names to propagate, their covariance or None, the corrected one
+    or None, note)."""
     values = model.default_params()
     if result is not None:
         from ._results import EstimationResult
@@ -218,9 +228,13 @@ def _parameters(model, result, params):
         idx = [i for i, k in enumerate(result.correlation_names)
                if k in result.free and math.isfinite(cov_all[i, i])]
         if not idx:
-            return values, (), None, "no CR bounds: the estimate has none"
+            return values, (), None, None, "no CR bounds: the estimate has none"
         names = tuple(result.correlation_names[i] for i in idx)
-        return values, names, cov_all[np.ix_(idx, idx)], ""
+        cc = result.covariance_corrected
+        cov_c = None if cc is None or cc.shape != cov_all.shape else cc[np.ix_(idx, idx)]
+        if cov_c is not None and not np.all(np.isfinite(cov_c)):
+            cov_c = None
+        return values, names, cov_all[np.ix_(idx, idx)], cov_c, ""
     if params is not None:
         if not isinstance(params, Mapping):
             raise TypeError(f"params: expected a mapping name -> value, got {type(params).__name__}")
@@ -228,7 +242,7 @@ def _parameters(model, result, params):
             if k not in values:
                 raise ValueError(f"params: {k!r} is not a parameter of model {model.name!r}")
             values[k] = real_number(f"params[{k!r}]", v)
-    return values, (), None, "no CR bounds: no estimation result given"
+    return values, (), None, None, "no CR bounds: no estimation result given"
 
 
 def _point(model, x, u) -> dict[str, dict[str, float]]:
@@ -276,21 +290,19 @@ def _characteristics(s):
 _jac_characteristics = program(jax.vmap(jax.jacfwd(_characteristics)), jit=jax.jit)
 
 
-def _modes(lam, dlam, cov, ill) -> list[tuple[Mode, list[int]]]:
-    """One Mode per real eigenvalue and per complex pair, fastest first, with the eigenvalue indices."""
+def _modes(lam, dlam, cov, ill, cov_c=None) -> list[tuple[Mode, list[int]]]:
+    """One Mode per real eigenvalue and per complex pair, fastest first, with the eigenvalue indices;
+    the bounds from ``cov`` (classical) and ``cov_c`` (corrected; NaN where None)."""
     scale = max(np.abs(lam).max(), 1e-300)
     keep = [i for i in range(lam.size) if lam[i].imag >= 0]
     keep.sort(key=lambda i: (-abs(lam[i]), -lam[i].real))
     s = np.stack([lam[keep].real, lam[keep].imag], axis=1)
     q = np.asarray(jax.vmap(_characteristics)(jnp.asarray(s)))
+    std = std_c = np.full(q.shape, np.nan)
     if cov is not None:
         ds = np.stack([dlam[keep].real, dlam[keep].imag], axis=1)  # (modes, 2, k)
         J = np.einsum("mqs,msk->mqk", np.asarray(_jac_characteristics(jnp.asarray(s))), ds)
-        with np.errstate(invalid="ignore"):
-            std = np.sqrt(np.maximum(np.einsum("mqk,kl,mql->mq", J, cov, J), 0.0))
-        std[~np.isfinite(q)] = np.nan
-    else:
-        std = np.full(q.shape, np.nan)
+        std, std_c = (_propagate(J, C, q) if C is not None else std_c for C in (cov, cov_c))
     out = []
     for r, i in enumerate(keep):
         oscillatory = lam[i].imag > 0
@@ -298,17 +310,28 @@ def _modes(lam, dlam, cov, ill) -> list[tuple[Mode, list[int]]]:
         stability = "neutral" if abs(sigma) <= _NEUTRAL * scale else "stable" if sigma < 0 else "unstable"
         v = dict(zip(QUANTITIES, q[r].tolist()))
         sd = dict(zip(QUANTITIES, std[r].tolist()))
+        sd_c = dict(zip(QUANTITIES, std_c[r].tolist()))
         for name, applies in (("omega_n", oscillatory), ("zeta", oscillatory), ("period", oscillatory),
                               ("time_to_double", stability == "unstable"),
                               ("time_to_half", stability == "stable")):
             if not applies:
-                v[name] = sd[name] = math.nan
+                v[name] = sd[name] = sd_c[name] = math.nan
         if not oscillatory:
             sd["imag"] = math.nan if i in ill or cov is None else 0.0
+            sd_c["imag"] = math.nan if i in ill or cov_c is None else 0.0
         pair = [i] + ([int(np.argmin(np.abs(lam - lam[i].conjugate())))] if oscillatory else [])
         out.append((Mode(kind="oscillatory" if oscillatory else "real", stability=stability,
-                         eigenvalue=complex(lam[i]), **{k: v[k] for k in QUANTITIES[2:]}, std=sd), pair))
+                         eigenvalue=complex(lam[i]), **{k: v[k] for k in QUANTITIES[2:]}, std=sd,
+                         std_corrected=sd_c), pair))
     return out
+
+
+def _propagate(J, cov, q):
+    """sqrt(diag(J C Jᵀ)) per mode quantity; NaN where the quantity is not finite."""
+    with np.errstate(invalid="ignore"):
+        std = np.sqrt(np.maximum(np.einsum("mqk,kl,mql->mq", J, cov, J), 0.0))
+    std[~np.isfinite(q)] = np.nan
+    return std
 
 
 _COLUMNS = (("eigenvalue [1/s]", None), ("ω_n [rad/s]", "omega_n"), ("ζ", "zeta"), ("period [s]", "period"),

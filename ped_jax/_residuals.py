@@ -6,6 +6,11 @@ dynamics), and then M⁻¹ is too optimistic.  Morelli & Klein (J. Guidance 20(1
 1997; Klein & Morelli, *Aircraft System Identification*, AIAA 2006, ch. 6;
 SIDPAC ``m_colores``) replace it by a sandwich built from the residuals' own
 autocorrelation; :func:`coloured_information` forms its middle matrix.
+
+That middle matrix is formed from the residuals at the estimate, and the estimate
+has absorbed the part of the noise that looks like the model's sensitivities,
+which is the part the bracket weighs.  :func:`projection_corrected` adds that part
+back in expectation (issue 28).
 """
 
 from __future__ import annotations
@@ -61,6 +66,62 @@ def coloured_information(J, r, shapes):
         w[0] = w[-1] = 1.0
         out = out + np.real(np.einsum("f,fk,fl->kl", w, g, np.conj(g))) / (N * L)
     return out
+
+
+PROJECTION_MAX_PARAMETERS = 48  # above this many bounded parameters the (n², n²) correction is skipped
+
+
+def shift_products(J, shapes):
+    """Per maneuver, D(s) = Σ_i Jᵢᵀ J_{i+s} for every shift s = -(N-1) … N-1, as one (Σ(2N-1), n, n) array
+    with each maneuver's shifts scaled by 1/√N (so that Σ_s D(s) C D(s)ᵀ carries the 1/N of R̂)."""
+    J = np.asarray(J)
+    n, out, start = J.shape[1], [], 0
+    for N, ny in shapes:
+        Jm = J[start:start + N * ny].reshape(N, ny, n)
+        start += N * ny
+        L = 1 << int(math.ceil(math.log2(2 * N)))
+        Jh = np.fft.rfft(Jm, n=L, axis=0)
+        D = np.fft.irfft(np.matmul(np.conj(Jh).transpose(0, 2, 1), Jh), n=L, axis=0)  # shift s at index s mod L
+        out.append(np.concatenate([D[L - N + 1:], D[:N]]) / math.sqrt(N))
+    return np.concatenate(out)
+
+
+def projection_corrected(B, J, shapes, cov):
+    """The coloured middle matrix with the part of the noise that the estimate absorbed put back.
+
+    Near the estimate the residuals are r̂ = r − J δ, δ = θ̂ − θ (to first order), and
+    :func:`coloured_information` is a quadratic form Q(·) of them.  Of Q(r), which
+    estimates the bracket B of the sandwich, the residuals keep Q(r̂); the part
+    Q(J δ) went into the estimate.  Its expectation is linear in Cov δ = M⁻¹ B M⁻¹:
+
+        E Q(J δ) = 𝓛(M⁻¹ B M⁻¹),   𝓛(C) = Σ_m (1/N_m) Σ_s D(s) C D(s)ᵀ,   D(s) = Σ_i Jᵢᵀ J_{i+s},
+
+    so B solves B = Q(r̂) + 𝓛(M⁻¹ B M⁻¹): an (n², n²) linear system (the cross terms of
+    r̂ and J δ are left out).  For white noise it returns M in expectation, as the
+    classical bound; for a long record with short correlations 𝓛 is small and B ≈ Q(r̂).
+    ``cov`` is M⁻¹ (of the same parameters as ``J``'s columns).  Where the solution is
+    not positive semi-definite (𝓛 M⁻¹·M⁻¹ has a spectral radius ≥ 1: the residuals
+    cannot tell the noise's size) or n > :data:`PROJECTION_MAX_PARAMETERS`, ``B`` is
+    returned unchanged.
+    """
+    B, cov = np.asarray(B, dtype=np.float64), np.asarray(cov, dtype=np.float64)
+    n = B.shape[0]
+    if n == 0 or n > PROJECTION_MAX_PARAMETERS or not (np.all(np.isfinite(B)) and np.all(np.isfinite(cov))):
+        return B
+    D = shift_products(J, shapes)
+    D2 = D.reshape(D.shape[0], n * n)
+    # Σ_s D[a,b] D[c,d] -> the operator on row-major vec C: vec(D C Dᵀ)[(a,c)] = Σ_(b,d) D[a,b] D[c,d] C[b,d]
+    op = (D2.T @ D2).reshape(n, n, n, n).transpose(0, 2, 1, 3).reshape(n * n, n * n)
+    T = op @ np.kron(cov, cov)
+    try:
+        Bc = np.linalg.solve(np.eye(n * n) - T, B.ravel()).reshape(n, n)
+    except np.linalg.LinAlgError:
+        return B
+    Bc = 0.5 * (Bc + Bc.T)
+    w = np.linalg.eigvalsh(Bc) if np.all(np.isfinite(Bc)) else np.array([-1.0])
+    if w.min() < -1e-9 * max(abs(w).max(), 1e-300):
+        return B
+    return Bc
 
 
 def sandwich(cov, B):

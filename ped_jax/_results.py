@@ -124,6 +124,9 @@ class EstimationResult:
     """Modal characteristics kept with the result (read from JSON written with ``to_json(modes=...)``)."""
     filter: FilterInfo | None = None
     """The Kalman filter of a filter error estimate (:func:`ped_jax.estimate_fem`); None for output error."""
+    covariance_corrected: np.ndarray | None = None
+    """The coloured-residual covariance whose diagonal ``std_corrected`` is, in ``correlation_names`` order
+    (NaN rows and columns for the parameters in ``cr_removed``); None where not computed."""
 
     @property
     def converged(self) -> bool:
@@ -263,6 +266,7 @@ class EstimationResult:
             "on_bounds": self.on_bounds, "cr_removed": self.cr_removed,
             "residual_diagnostics": None if self.residual_diagnostics is None else self.residual_diagnostics.to_dict(),
             "filter": None if self.filter is None else self.filter.to_dict(),
+            "covariance_corrected": None if self.covariance_corrected is None else self.covariance_corrected.tolist(),
         } | ({} if found is None else {"modes": found.to_dict()})
 
     def to_json(self, path: str | Path | None = None, *, modes: Model | Modes | None = None) -> str:
@@ -351,6 +355,8 @@ class EstimationResult:
             **_corrections(d, free, maneuver_params, maneuver_free),
             modes=_read_modes(d.get("modes")),
             filter=None if d.get("filter") is None else FilterInfo.from_dict(d["filter"]),
+            covariance_corrected=None if d.get("covariance_corrected") is None
+            else arr(d["covariance_corrected"]).reshape((n_all, n_all)),
         )
 
 
