@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import threading
 
 import equinox as eqx
 import jax
@@ -32,6 +33,7 @@ from ._solve import TRACES, Progress, advance, begin, finish, make_stage
 PASSES_PER_ROUND = 2
 SHRINK = 2  # gather the lanes into a bucket this many times smaller once it fits
 MIN_LANES = 4
+AHEAD_THREADS = 2  # threads compiling the smaller buckets ahead of need
 MIN_GATHERED = 16  # ... but not below this: each bucket is a program to compile
 FINISH_LANES = (8, 64)  # the solutions of finished members are formed this many at a time
 MEMORY_FRACTION = 0.5  # of the device's free memory, for the lanes of a batch
@@ -283,6 +285,60 @@ class RoundStats:
         return self.lane_passes / max(self.member_passes, 1)
 
 
+class _Ahead:
+    """The smaller lane buckets' programs, compiled in two background threads while the first
+    bucket compiles and its rounds run: XLA's compile releases the GIL, so the compiles overlap
+    each other and the rounds (256 maneuvers, 2 cores: first call 35 s -> 31 s).  Each is
+    compiled by running it on empty lanes (every lane finished: no pass runs), which fills the
+    programs' own caches; a round that needs a bucket waits for its compile instead of
+    starting a second one."""
+
+    def __init__(self, st: Static, pool: Pool, sizes, placement: Placement, budget):
+        self._ready = {B: threading.Event() for B in sizes}
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._compile, name="ped_jax lane buckets", daemon=True,
+                                          args=(st, pool, sizes[i::AHEAD_THREADS], placement, budget))
+                         for i in range(AHEAD_THREADS)]
+        for t in self._threads:
+            t.start()
+
+    def _compile(self, st, pool, sizes, placement, budget):
+        for B in sizes:
+            if self._stop.is_set():
+                self._ready[B].set()
+                continue
+            try:
+                empty = placement.per_lane(np.full(B, -1))
+                lanes = _begin(st, pool, empty)
+                jax.block_until_ready(_advance(st, pool, empty, placement.per_lane(np.zeros(B, bool)), lanes,
+                                               budget))
+            except Exception:  # noqa: BLE001  (the round that needs the bucket compiles it, and says why)
+                pass
+            finally:
+                self._ready[B].set()
+
+    def wait(self, B: int) -> None:
+        if B in self._ready:
+            self._ready[B].wait()
+
+    def close(self) -> None:
+        """No further buckets; returns once the one compiling (if any) is done, so that no work
+        outlives the batch."""
+        self._stop.set()
+        for t in self._threads:
+            t.join()
+
+
+def _tail_buckets(B: int, placement: Placement) -> list[int]:
+    """The lane buckets the tail of a batch started on B lanes can be gathered into."""
+    least = lane_bucket(MIN_GATHERED, placement.n)
+    out, b = [], B // 2
+    while b >= least and b >= placement.n:
+        out.append(b)
+        b //= 2
+    return out
+
+
 def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placement: Placement,
                passes_per_round: int | None = PASSES_PER_ROUND) -> RoundStats:
     """Estimate members 0..n_members-1 of the pool on ``lanes`` lanes; ``done(member, solution)``
@@ -298,33 +354,41 @@ def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placeme
     fresh = np.zeros(B, bool)
     start = np.zeros(B, np.int64)  # each lane's pass count at the round's start
     budget = np.int64(passes_per_round if passes_per_round else 2 ** 30)
+    # One device in one process only: programs that run collectives must run in the same order
+    # on every device and process, which a second thread would not keep.
+    tail = passes_per_round is not None and placement.mesh is None and jax.process_count() == 1
+    ahead = _Ahead(st, pool, _tail_buckets(B, placement) if tail else [], placement, budget)
     finished_before: list = []  # the solutions dispatched after the last round, handed over while this one runs
-    while (member >= 0).any():
-        progress = _advance(st, pool, placement.per_lane(member), placement.per_lane(fresh), progress, budget)
-        _hand_over(finished_before, done, placement)
-        live = member >= 0
-        passes, finished = placement.host((progress.passes, progress.finished))
-        stats.rounds += 1
-        stats.lane_passes += B * int(np.max(passes[live] - start[live]))
-        finished = np.flatnonzero(finished & live)
-        finished_before = _report(st, pool, progress, member, finished, placement)
-        if finished.size:
-            stats.member_passes += int(passes[finished].sum())
-            member[finished] = -1
-        start = passes.copy()
-        fresh = np.zeros(B, bool)
-        free = np.flatnonzero(member < 0)[: len(queue)]
-        for slot in free:
-            member[slot], fresh[slot], start[slot] = queue.pop(), True, 0
-        if not queue and B > placement.n:
-            # each device keeps its own members: the bucket holds the most any device has
-            most = int((member >= 0).reshape(placement.n, -1).sum(axis=1).max())
-            B2 = max(lane_bucket(most * placement.n, placement.n), lane_bucket(MIN_GATHERED, placement.n))
-            if B2 * SHRINK <= B:
-                slots, local, _ = _device_slots(member >= 0, placement.n, B2 // placement.n, pad="others")
-                progress = placement.lanes(_gather(progress, placement.per_lane(local), placement.mesh))
-                member, fresh, start, B = member[slots], fresh[slots], start[slots], B2
-                stats.lane_buckets += (B,)
+    try:
+        while (member >= 0).any():
+            ahead.wait(B)
+            progress = _advance(st, pool, placement.per_lane(member), placement.per_lane(fresh), progress, budget)
+            _hand_over(finished_before, done, placement)
+            live = member >= 0
+            passes, finished = placement.host((progress.passes, progress.finished))
+            stats.rounds += 1
+            stats.lane_passes += B * int(np.max(passes[live] - start[live]))
+            finished = np.flatnonzero(finished & live)
+            finished_before = _report(st, pool, progress, member, finished, placement)
+            if finished.size:
+                stats.member_passes += int(passes[finished].sum())
+                member[finished] = -1
+            start = passes.copy()
+            fresh = np.zeros(B, bool)
+            free = np.flatnonzero(member < 0)[: len(queue)]
+            for slot in free:
+                member[slot], fresh[slot], start[slot] = queue.pop(), True, 0
+            if not queue and B > placement.n:
+                # each device keeps its own members: the bucket holds the most any device has
+                most = int((member >= 0).reshape(placement.n, -1).sum(axis=1).max())
+                B2 = max(lane_bucket(most * placement.n, placement.n), lane_bucket(MIN_GATHERED, placement.n))
+                if B2 * SHRINK <= B:
+                    slots, local, _ = _device_slots(member >= 0, placement.n, B2 // placement.n, pad="others")
+                    progress = placement.lanes(_gather(progress, placement.per_lane(local), placement.mesh))
+                    member, fresh, start, B = member[slots], fresh[slots], start[slots], B2
+                    stats.lane_buckets += (B,)
+    finally:
+        ahead.close()
     _hand_over(finished_before, done, placement)
     return stats
 
