@@ -5,10 +5,41 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import signal
 import sys
+import threading
+
+EXIT_INTERRUPTED = 130
+
+
+def _first_ctrl_c_only():
+    """Ctrl-C: the first raises KeyboardInterrupt (the command stops, keeps what it has written and
+    exits with 130); every later one is ignored while the command and the interpreter wind down.
+    A second Ctrl-C would otherwise land in whatever runs then -- JAX's exit handler (clean_up), a
+    ``finally`` -- and print its traceback.  Returns whether it installed its handler: not where
+    SIGINT is not Python's default (the caller has a handler of its own, or ignores it), nor off the
+    main thread."""
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        return False
+
+    def first(signum, frame):
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, first)
+    return True
 
 
 def main(argv=None) -> int:
+    """The command line; ``argv`` (default ``sys.argv[1:]``).  Returns the exit status.
+
+    The first Ctrl-C stops the command (exit status 130, what it has written is kept); later ones are
+    ignored.  Without ``argv`` (the ``ped-jax`` and ``python -m ped_jax`` commands) Ctrl-C stays
+    ignored once the command returns: the process exits next, and a Ctrl-C in its exit handlers
+    (JAX's clean_up) would print a traceback.  Called with ``argv`` (from Python), Python's default
+    handler is put back.
+    """
     prog = "ped-jax" if os.path.basename(sys.argv[0]) == "ped-jax" else "python -m ped_jax"
     parser = argparse.ArgumentParser(prog=prog, description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -35,6 +66,18 @@ def main(argv=None) -> int:
                       "output folder (default: refuse, exit status 2)")
     camp.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
+    ours = _first_ctrl_c_only()
+    try:
+        return _command(args)
+    except KeyboardInterrupt:  # outside the commands' own handling (importing, the demo)
+        print("\nped_jax: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        if ours:  # the command line's process exits now; a caller from Python gets Python's default back
+            signal.signal(signal.SIGINT, signal.SIG_IGN if argv is None else signal.default_int_handler)
+
+
+def _command(args) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(message)s", stream=sys.stdout)
     if args.command == "campaign":  # its progress is the bar on stderr, not a log line per iteration
         from ._campaign import run_campaign_config

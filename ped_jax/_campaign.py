@@ -33,8 +33,13 @@ start values and schedule of the configuration, many at a time by
   counts as a different configuration).  A run into a folder made by a different configuration is refused
   (its results would be stale) unless ``force`` / ``--force`` discards them;
 * ``results/<record>.json``: each maneuver's :class:`EstimationResult`, written
-  atomically as it finishes.  A rerun skips the records that have one, so an
-  interrupted campaign resumes where it stopped;
+  atomically as it finishes, and beside it ``results/<record>.sha256``: the sha256
+  of the record file it was estimated from (``<sha256>  <file>``, as ``sha256sum``
+  writes).  A rerun skips the records whose result matches their file as it is
+  now, so an interrupted campaign resumes where it stopped; a record file replaced
+  since its result was written (or a result without its hash: an older ped_jax's,
+  or a write interrupted between the two) is estimated again, and the run says so
+  (``flight_3: record changed since its result; re-estimated``);
 * ``campaign.csv`` and ``campaign.md``: one row per record, with its flight
   conditions, status, estimates and CR std (the CSV has the corrected ones too);
 * ``campaign_<condition>.png`` (and ``.pdf``): each free parameter against the
@@ -52,7 +57,11 @@ Exit status of the command: 0 every maneuver converged, 1 the campaign finished
 but some did not, 2 a broken configuration or a refused output folder (one line
 naming the key, nothing estimated), 3 a result, table or plot not written (what
 is written is kept; rerun to resume), 130 interrupted (the finished results are kept;
-rerun to resume).
+rerun to resume).  A second Ctrl-C is ignored while the command and the interpreter wind down.
+
+Records whose results would share a file (``results/<name>.json`` keeps only the letters, digits,
+``.``, ``_`` and ``-`` of a name: ``flight 1``, ``flight_1`` and ``flight/1`` all give
+``flight_1.json``) are refused before anything is estimated, naming their files.
 """
 
 from __future__ import annotations
@@ -116,6 +125,10 @@ class CampaignResult:
     """Condition -> unit, from the table's header (``alpha [deg]``)."""
     error_bars: float = 2.0
     std: str = "classical"
+    changed: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    """Records with a result of an earlier run that was not used, and why: the record file changed since
+    (:data:`CHANGED`), or the result has no record hash beside it (:data:`UNHASHED`).  They were
+    estimated again (those in ``estimated``) or tried again (the others: not loaded or estimated)."""
 
     def row(self, name: str) -> CampaignRow:
         for r in self.rows:
@@ -187,6 +200,10 @@ def run_campaign(
     return _run(plan, out, key, force, cio.default_stream(progress), on_result)
 
 
+CHANGED = "record changed since its result"
+UNHASHED = "its result has no record hash (an older ped_jax's, or its write was interrupted)"
+
+
 class _Abort(Exception):
     """Stop the campaign: a result could not be written, or the caller's on_result raised."""
 
@@ -196,7 +213,8 @@ def _run(plan: Plan, out: Path, key: str, force: bool, stream: TextIO | None, on
 
     _cli._check_output_dir(key, out, force)
     cio.check_folder(out, key, plan.fingerprint, plan.sections, force)
-    finished, resumed = _finished(plan, out), []
+    hashes = {rec.name: cio.record_hash(rec.file) for rec in plan.records}  # before loading: see deliver
+    finished, changed = _finished(plan, out, hashes)
     resumed = [r.name for r in plan.records if r.name in finished]
     errors, pending = {}, []
     for rec in plan.records:
@@ -206,7 +224,10 @@ def _run(plan: Plan, out: Path, key: str, force: bool, stream: TextIO | None, on
             except Exception as err:  # noqa: BLE001  (one bad file never stops a campaign)
                 errors[rec.name] = _message(err)
     cio.say(stream, f"campaign: {len(plan.records)} records; {len(resumed)} finished earlier, "
-                    f"{len(errors)} not loaded, {len(pending)} to estimate")
+                    + (f"{len(changed)} to estimate again, " if changed else "")
+                    + f"{len(errors)} not loaded, {len(pending)} to estimate")
+    for name, why in changed.items():
+        cio.say(stream, f"campaign: {name}: {why}; estimating it again")
     bar = cio.Progress(len(pending), stream)
     bar.step(0)
     lock, estimated, manifest = threading.Lock(), [], []
@@ -222,6 +243,8 @@ def _run(plan: Plan, out: Path, key: str, force: bool, stream: TextIO | None, on
                     cio.write_manifest(out, plan.fingerprint, plan.sections, __version__)
                     manifest.append(True)
                 result.to_json(cio.result_path(out, rec.name))
+                if hashes[rec.name] is not None:  # hashed before loading: a file replaced since is seen next time
+                    cio.write_record_hash(out, rec.name, hashes[rec.name], rec.file)
             except Exception as err:
                 raise _Abort(err) from err
             finished[rec.name] = result
@@ -245,16 +268,18 @@ def _run(plan: Plan, out: Path, key: str, force: bool, stream: TextIO | None, on
     rows = tuple(_row(r, finished.get(r.name), errors.get(r.name)) for r in plan.records)
     params = tuple(n for n in plan.model.parameter_names if plan.model.parameters[n].free)
     result = CampaignResult(out, rows, tuple(estimated), tuple(resumed), (), params, plan.units,
-                            float(plan.campaign.get("error_bars", 2)), plan.campaign.get("std", "classical"))
+                            float(plan.campaign.get("error_bars", 2)), plan.campaign.get("std", "classical"),
+                            changed)
     files = cio.write_tables(out, rows, params, plan.conditions, plan.units)
     if plan.campaign.get("plots", True):
         files += _plots(result, plan, out)
     return dataclasses.replace(result, files=tuple(files))
 
 
-def _finished(plan: Plan, out: Path) -> dict[str, EstimationResult]:
-    """The records with a readable result of their own in ``out`` (written by an earlier run)."""
-    done = {}
+def _finished(plan: Plan, out: Path, hashes: Mapping[str, str | None]) -> tuple[dict, dict[str, str]]:
+    """The records with a readable result of their own in ``out`` (written by an earlier run) estimated
+    from the record file as it is now; and those whose result is not used, with the reason."""
+    done, changed = {}, {}
     for rec in plan.records:
         path = cio.result_path(out, rec.name)
         if path.is_file():
@@ -262,9 +287,16 @@ def _finished(plan: Plan, out: Path) -> dict[str, EstimationResult]:
                 r = EstimationResult.from_json(path)
             except ValueError:
                 continue  # not one of ours after all: estimate again (and overwrite)
-            if r.maneuvers == (rec.name,):
+            if r.maneuvers != (rec.name,):
+                continue
+            if hashes[rec.name] is None:
+                continue  # the file cannot be read now: loading it says why
+            stored = cio.read_record_hash(out, rec.name)
+            if stored == hashes[rec.name]:
                 done[rec.name] = r
-    return done
+            else:
+                changed[rec.name] = UNHASHED if stored is None else CHANGED
+    return done, changed
 
 
 def _load_record(plan: Plan, rec: Record) -> Maneuver:
@@ -354,14 +386,18 @@ def run_campaign_config(path: str | os.PathLike, out: str | os.PathLike | None =
     except KeyboardInterrupt:
         results = None if outdir is None else outdir / cio.RESULTS
         n = len(list(results.glob("*.json"))) if results is not None and results.is_dir() else 0
-        print(f"\nped_jax: interrupted; {n} results are kept in {str(results)!r}: run the same command "
-              "again to resume" if n else "\nped_jax: interrupted; nothing written", file=sys.stderr)
+        kept = "1 result is kept" if n == 1 else f"{n} results are kept"
+        print(f"\nped_jax: interrupted; {kept} in {str(results)!r}: run the same command again to resume"
+              if n else "\nped_jax: interrupted; nothing written", file=sys.stderr)
         return _cli.EXIT_INTERRUPTED
     except Exception as err:  # noqa: BLE001  (a write or a plot failed: what is written stays)
         print(f"ped_jax: campaign stopped: {_cli._one_line(err)}; the results written so far are kept in "
               f"{str(outdir)!r}: rerun to resume", file=sys.stderr)
         return _cli.EXIT_OUTPUT
     print(summary_line(result))
+    for name, why in result.changed.items():
+        print(f"  {name}: {why}; " + ("re-estimated" if name in result.estimated else
+                                      "not estimated again (see below); its old result is not used"))
     for r in result.rows:
         if r.status != "converged":
             print(f"  {r.name} ({r.status}): {r.message}")

@@ -38,6 +38,10 @@ class Record:
     name: str
     file: Path
     conditions: dict
+    line: int | None = None
+    """Its line in the conditions table (None: found by ``records``)."""
+    named: bool = False
+    """Named in the table's name column (else after its file)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,16 +157,51 @@ def _records(camp: dict, base: Path) -> tuple[tuple[Record, ...], tuple[str, ...
             files.update((Path(f), None) for f in found if Path(f).is_file())
         records, conditions, units = tuple(Record(p.stem, p, {}) for p in files), (), {}
     else:
-        records, conditions, units = _read_table("campaign.table", _cli._path("campaign.table", camp["table"], base))
-    seen = {}
-    for r in records:
-        key = cio.result_path(Path("."), r.name).name
-        if key in seen:
-            raise ConfigError(f"campaign.{'records' if 'records' in camp else 'table'}: records "
-                              f"{str(seen[key].file)!r} and {str(r.file)!r} have the same name {r.name!r}"
-                              + ("" if "records" in camp else "; give them a name column"))
-        seen[key] = r
+        table = _cli._path("campaign.table", camp["table"], base)
+        records, conditions, units = _read_table("campaign.table", table)
+        base = table.parent  # the files as the table gives them
+    _check_result_files(records, "records" in camp, base)
     return records, conditions, units
+
+
+def _join(items: list[str]) -> str:
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def _shown(path: Path, base: Path) -> str:
+    try:
+        return str(path.relative_to(base))
+    except ValueError:
+        return str(path)
+
+
+_KEPT = ("a result file's name keeps only the letters, digits, '.', '_' and '-' of the record's name")
+_AFTER_FILE = "a record is named after its file, without folder and suffix"
+
+
+def _check_result_files(records, globbed: bool, base: Path) -> None:
+    """Records whose results would share a file (results/<name>.json, the name reduced to what a
+    file name keeps) are refused, naming their files (relative to ``base``) and how to tell them apart."""
+    groups: dict[str, list[Record]] = {}
+    for r in records:
+        groups.setdefault(cio.result_path(Path("."), r.name).name, []).append(r)
+    for result_file, rs in groups.items():
+        if len(rs) < 2:
+            continue
+        target = f"{cio.RESULTS}/{result_file}"
+        if globbed:
+            raise ConfigError(
+                f"campaign.records: files {_join([repr(_shown(r.file, base)) for r in rs])} give records named "
+                f"{_join([repr(r.name) for r in rs])}, which would write the same result file {target} "
+                f"({_AFTER_FILE}, and {_KEPT}): rename the files so that their names differ in those characters, "
+                "or list them in a table (campaign.table = 'file.csv') with a name column and give each its "
+                "own name there")
+        listing = _join([f"{r.name!r} ({_shown(r.file, base)}, line {r.line})" for r in rs])
+        unnamed = "" if all(r.named for r in rs) else "; without a name cell, a record is named after its file"
+        column = "the table's name column" if any(r.named for r in rs) else "a name column of the table"
+        raise ConfigError(f"campaign.table: records {listing} would write the same result file {target} "
+                          f"({_KEPT}{unnamed}): give each a name in {column} that differs from the others "
+                          "in those characters")
 
 
 def _read_table(key: str, path: Path) -> tuple[tuple[Record, ...], tuple[str, ...], dict]:
@@ -192,7 +231,7 @@ def _read_table(key: str, path: Path) -> tuple[tuple[Record, ...], tuple[str, ..
             raise ConfigError(f"{key}: {str(path)!r} line {line}: no file")
         file = _cli._path(f"{key} line {line}", row["file"], path.parent)
         name = row.get("name") or Path(row["file"]).stem
-        records.append(Record(name, file, {c: _value(row[c]) for c in conditions}))
+        records.append(Record(name, file, {c: _value(row[c]) for c in conditions}, line, bool(row.get("name"))))
     return tuple(records), conditions, {c: u for c, u in units.items() if c in conditions}
 
 

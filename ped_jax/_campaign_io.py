@@ -45,6 +45,42 @@ def result_path(out_dir: Path, name: str) -> Path:
     return out_dir / RESULTS / f"{safe}.json"
 
 
+# -- what each result was estimated from --------------------------------------------------------
+RECORD_HASH = ".sha256"  # results/<record>.sha256 beside results/<record>.json: "<sha256>  <file>"
+
+
+def record_hash(path: Path) -> str | None:
+    """sha256 of a record file's bytes; None if it cannot be read."""
+    h = hashlib.sha256()
+    try:
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    except OSError:
+        return None
+    return h.hexdigest()
+
+
+def hash_path(out_dir: Path, name: str) -> Path:
+    return result_path(out_dir, name).with_suffix(RECORD_HASH)
+
+
+def write_record_hash(out_dir: Path, name: str, digest: str, file: Path) -> None:
+    """After the result: a result without its record's hash beside it is estimated again."""
+    _io.write_atomic(hash_path(out_dir, name), f"{digest}  {file}\n")
+
+
+def read_record_hash(out_dir: Path, name: str) -> str | None:
+    """The hash of the record a result was estimated from; None if there is none (an older
+    ped_jax's result, or a write interrupted between the result and its hash)."""
+    try:
+        text = hash_path(out_dir, name).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return None
+    digest = text.split(maxsplit=1)[0] if text.strip() else ""
+    return digest if re.fullmatch(r"[0-9a-f]{64}", digest) else None
+
+
 def check_folder(out_dir: Path, key: str, fp: str, sections: Mapping, force: bool) -> None:
     """Refuse a folder made by another configuration; with ``force``, discard its results."""
     manifest = out_dir / MANIFEST
@@ -76,8 +112,9 @@ def check_folder(out_dir: Path, key: str, fp: str, sections: Mapping, force: boo
 def _discard(out_dir: Path, force: bool) -> None:
     if not force:
         return
-    for p in (out_dir / RESULTS).glob("*.json"):
-        p.unlink()
+    for pattern in ("*.json", "*" + RECORD_HASH):
+        for p in (out_dir / RESULTS).glob(pattern):
+            p.unlink()
     (out_dir / MANIFEST).unlink(missing_ok=True)
 
 

@@ -110,3 +110,36 @@ def unstable_maneuver(n=N_PAPER, dt=DT, amplitude=0.02, name="3211") -> pj.Maneu
 def offsets(truth: dict, pct: dict) -> dict:
     """Start values offset from the truth by the given percentages."""
     return {k: truth[k] * (1.0 + pct[k] / 100.0) for k in pct}
+
+
+# -- the stable short period for the command line's Ctrl-C tests (subprocesses) ---------------------
+def stable_model_slow_exit() -> pj.LinearModel:
+    """``stable_model()`` (the same structure, so the same compiled programs), and, in a process whose
+    environment names a file in ``PED_JAX_TEST_EXIT_FLAG``, an exit handler that prints ``exit
+    handlers running`` on stderr and waits until that file exists: a test sends its second Ctrl-C
+    while the interpreter runs its exit handlers (where JAX's clean_up runs), then makes the file.
+    Registered after JAX's own, so it runs before JAX's clean_up.
+
+    The model has a ``key``: a campaign's fingerprint of a model without one is the fingerprint of its
+    equations, which differs from process to process at present (it walks a set of strings in
+    iteration order, and Python salts string hashes per process), so a campaign begun in-process
+    would be refused as "the model as built differs" in a subprocess."""
+    import atexit
+    import os
+    import sys
+    import time
+
+    flag = os.environ.get("PED_JAX_TEST_EXIT_FLAG")
+    if flag and not getattr(stable_model_slow_exit, "registered", False):
+        def wait_for_flag():
+            print("exit handlers running", file=sys.stderr, flush=True)
+            deadline = time.monotonic() + 60.0
+            while not os.path.exists(flag) and time.monotonic() < deadline:
+                time.sleep(0.01)
+
+        atexit.register(wait_for_flag)
+        stable_model_slow_exit.registered = True
+    return pj.LinearModel(
+        states=("alpha", "q"), inputs=("de",), outputs=("alpha", "q"), parameters=dict(STABLE_TRUTH),
+        F=[["Za", 1.0], ["Ma", "Mq"]], G=[["Zde"], ["Mde"]], name="stable short period",
+        key="helpers.stable_model_slow_exit")

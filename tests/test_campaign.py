@@ -1,8 +1,13 @@
 """Campaigns: many simulated maneuvers at several flight conditions, interrupted and resumed, with table and plots."""
 
 import csv
+import hashlib
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
 import textwrap
 from pathlib import Path
 
@@ -284,3 +289,110 @@ def test_an_edited_model_function_is_a_different_configuration(tmp_path):
     (tmp_path / "plane.py").write_text(PLANE.replace("ONE", "0.9"))
     with pytest.raises(ValueError, match=r"different configuration \(the model as built differs\)"):
         pj.run_campaign(cfg, tmp_path / "out", base=tmp_path)
+
+
+# -- a record replaced after its result was written ---------------------------------------------------
+def _short_campaign(d: Path, tmp: Path, names=("s0", "s1"), model="helpers:stable_model") -> Path:
+    """A campaign of copies of the fixture's short records (their programs are compiled already), no plots."""
+    (tmp / "flights").mkdir(exist_ok=True)
+    for n in names:
+        shutil.copy(d / "flights" / f"{n}.csv", tmp / "flights" / f"{n}.csv")
+    (tmp / "table.csv").write_text("file,mach\n" + "".join(f"flights/{n}.csv,{0.45 + 0.1 * int(n[1:])}\n"
+                                                         for n in names))
+    cfg = write_config(tmp, table="table.csv", against='["mach"]', extra="plots = false")
+    cfg.write_text(cfg.read_text().replace("helpers:stable_model", model))
+    return cfg
+
+
+def test_a_record_replaced_after_its_result_is_estimated_again(campaign, tmp_path, capsys):
+    d, _, straight = campaign
+    cfg, out = _short_campaign(d, tmp_path), tmp_path / "out"
+    run = ["campaign", str(cfg), "--out", str(out), "--quiet"]
+    assert main(run) == 0
+    old = pj.EstimationResult.from_json(out / "results" / "s1.json")
+    capsys.readouterr()
+    shutil.copy(d / "flights" / "s3.csv", tmp_path / "flights" / "s1.csv")  # another flight's data under s1's name
+    assert main(run) == 0
+    printed = capsys.readouterr().out
+    assert "s1: record changed since its result; re-estimated" in printed, printed
+    assert "(1 estimated now, 1 finished earlier)" in printed and "s0:" not in printed
+    new, s3 = pj.EstimationResult.from_json(out / "results" / "s1.json"), straight.row("s3").result
+    assert new.maneuvers == ("s1",) and new.params["Ma"] != old.params["Ma"]
+    np.testing.assert_allclose([new.params[p] for p in s3.params], list(s3.params.values()), rtol=1e-12, atol=0)
+    table = {t["name"]: t for t in csv.DictReader((out / "campaign.csv").read_text().splitlines())}
+    assert float(table["s1"]["Ma"]) == new.params["Ma"]
+    assert main(run) == 0  # the results now match their records
+    printed = capsys.readouterr().out
+    assert "(0 estimated now, 2 finished earlier)" in printed and "changed" not in printed
+    (out / "results" / "s0.sha256").unlink()  # a result of an older ped_jax: from which data, unknown
+    assert main(run) == 0
+    printed = capsys.readouterr().out
+    assert "s0: its result has no record hash (an older ped_jax's, or its write was interrupted); " \
+           "re-estimated" in printed and "(1 estimated now, 1 finished earlier)" in printed, printed
+    assert (out / "results" / "s0.sha256").read_text().split() == [
+        hashlib.sha256((tmp_path / "flights" / "s0.csv").read_bytes()).hexdigest(), str(tmp_path / "flights" / "s0.csv")]
+
+
+# -- records whose result files would collide ------------------------------------------------------
+def test_records_whose_result_files_collide_are_refused_naming_the_files(tmp_path):
+    cfg = {"model": {"function": "helpers:stable_model"}, "data": {"inputs": ["de"], "outputs": ["alpha", "q"]},
+           "campaign": {"table": "table.csv"}}
+    (tmp_path / "table.csv").write_text("file,name,mach\na.csv,flight 1,0.5\nb.csv,flight_1,0.6\n"
+                                        "c.csv,flight/1,0.7\nd.csv,flight_2,0.8\n")
+    with pytest.raises(ValueError) as err:
+        pj.run_campaign(cfg, tmp_path / "out", base=tmp_path)
+    text = str(err.value)
+    assert text.startswith("campaign.table: records 'flight 1' (a.csv, line 2), 'flight_1' (b.csv, line 3) "
+                           "and 'flight/1' (c.csv, line 4) would write the same result file "
+                           "results/flight_1.json"), text
+    assert "give them a name column" not in text and "name column" in text and "d.csv" not in text
+    for sub, name in (("one", "flight_1"), ("two", "flight_1"), (".", "flight 1")):  # named after their files
+        (tmp_path / "flights" / sub).mkdir(parents=True, exist_ok=True)
+        (tmp_path / "flights" / sub / f"{name}.csv").write_text("t,de,alpha,q\n")
+    cfg["campaign"] = {"records": "flights/**/*.csv"}
+    with pytest.raises(ValueError) as err:
+        pj.run_campaign(cfg, tmp_path / "out", base=tmp_path)
+    text = str(err.value)
+    for f in ("'flights/flight 1.csv'", "'flights/one/flight_1.csv'", "'flights/two/flight_1.csv'",
+              "results/flight_1.json", "rename", "name column"):
+        assert f in text, (f, text)
+    assert text.startswith("campaign.records: files "), text
+    assert not (tmp_path / "out").exists()
+
+
+# -- Ctrl-C twice -------------------------------------------------------------------------------------
+def test_a_second_ctrl_c_exits_cleanly_with_the_results_kept(campaign, tmp_path):
+    """``python -m ped_jax campaign`` resuming: Ctrl-C as it starts estimating, and again while the
+    interpreter runs its exit handlers (JAX's clean_up; here a slow one, so that it lands there)."""
+    d, _, _ = campaign
+    cfg, out, flag = _short_campaign(d, tmp_path, model="helpers:stable_model_slow_exit"), tmp_path / "out", \
+        tmp_path / "exit.flag"
+    pj.run_campaign(cfg, out)
+    for p in (out / "results").glob("s1.*"):  # as if interrupted before s1
+        p.unlink()
+    kept = {p.name: p.read_bytes() for p in (out / "results").iterdir()}
+    repo = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen([sys.executable, "-m", "ped_jax", "campaign", str(cfg), "--out", str(out)],
+                            cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": os.pathsep.join([str(repo), str(repo / "tests")]),
+                                 "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1",
+                                 "PED_JAX_TEST_EXIT_FLAG": str(flag)})
+    err = []
+    for line in proc.stderr:
+        err.append(line)
+        if line.startswith("campaign [") and "0/1" in line:  # the bar's first line: estimating starts
+            proc.send_signal(signal.SIGINT)
+        if "exit handlers running" in line:
+            break
+    proc.send_signal(signal.SIGINT)  # the second Ctrl-C
+    flag.touch()
+    printed, rest = proc.communicate(timeout=120)
+    err = "".join(err) + rest
+    assert "exit handlers running" in err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    if proc.returncode == 130:
+        assert f"interrupted; 1 result is kept in {str(out / 'results')!r}: run the same command again" in err, err
+        assert {p.name: p.read_bytes() for p in (out / "results").iterdir()} == kept
+    else:  # the signal came too late: then the campaign is complete
+        assert proc.returncode == 0 and "(1 estimated now, 1 finished earlier)" in printed, (proc.returncode, err)
+    assert not list(out.rglob("*.part"))

@@ -304,18 +304,32 @@ def test_the_result_is_printed_when_no_file_can_be_written(tmp_path, capsys, mon
 
 
 def test_sigint_during_estimation_leaves_no_partial_result(data_dir, tmp_path):
-    cfg = _config(data_dir, GOOD.format(t_end=5.98, **START).replace('dir = "unused_out"', "plots = true"),
-                  "sigint.toml")
-    out = tmp_path / "o"
+    """Ctrl-C during the estimation: exit status 130, nothing written.  A second Ctrl-C while the
+    interpreter runs its exit handlers (JAX's clean_up; here also a slow one of the model's, so that
+    it lands there every time) is ignored: no traceback."""
+    body = GOOD.format(t_end=4.98, **START).replace('dir = "unused_out"', "plots = true")
+    cfg = _config(data_dir, body.replace("helpers:stable_model", "helpers:stable_model_slow_exit"), "sigint.toml")
+    out, flag = tmp_path / "o", tmp_path / "exit.flag"
     proc = subprocess.Popen([sys.executable, "-m", "ped_jax", "estimate", str(cfg), "--out", str(out)],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")]),
-                                 "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"})
+                                 "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1",
+                                 "PED_JAX_TEST_EXIT_FLAG": str(flag)})
     for line in proc.stdout:  # logged just before the estimation starts
         if re.match(r"model .*: \d+ parameters", line):
             break
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    err = []
+    for line in proc.stderr:  # the command has returned; the interpreter is exiting
+        err.append(line)
+        if "exit handlers running" in line:
+            break
+    proc.send_signal(signal.SIGINT)  # the second Ctrl-C
+    flag.touch()
+    _, rest = proc.communicate(timeout=120)
+    err = "".join(err) + rest
+    assert "exit handlers running" in err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     if (out / "result.json").exists():  # the signal came too late: then the files are complete
         assert pj.EstimationResult.from_json(out / "result.json").iterations > 0
     else:
