@@ -20,7 +20,8 @@ N_SEEDS = 16
 def _turbulent_maneuver(seed, n=500, dt=0.02, F=None):
     """The stable short period driven by process noise F w (exact discretisation, Van Loan), with
     sensor noise; the deterministic part by the estimator's RK4 step, inputs linear between samples.
-    ``F``: the (2, 2) distribution matrix, default diag(F_TRUE)."""
+    ``F``: the (2, 2) distribution matrix, default diag(F_TRUE); zero: no process noise.
+    NumPy only: no program of its own to compile."""
     A, B, _, _ = H.stable_model().matrices()
     rng = np.random.default_rng(seed)
     t = np.arange(n) * dt
@@ -29,7 +30,7 @@ def _turbulent_maneuver(seed, n=500, dt=0.02, F=None):
     Q = F @ F.T
     E = sl.expm(np.block([[-A, Q], [np.zeros((2, 2)), A.T]]) * dt)
     Qd = E[2:, 2:].T @ E[:2, 2:]
-    Lq = np.linalg.cholesky(0.5 * (Qd + Qd.T))
+    Lq = np.linalg.cholesky(0.5 * (Qd + Qd.T)) if np.any(F) else np.zeros((2, 2))  # F = 0: sensor noise only
 
     def f(x, u):
         return A @ x + B @ u
@@ -49,7 +50,9 @@ def _turbulent_maneuver(seed, n=500, dt=0.02, F=None):
 
 def test_without_process_noise_it_is_the_output_error_method():
     model = H.stable_model()
-    man = H.with_noise(H.stable_maneuver(), NOISE, 3)
+    # The model's own response with sensor noise alone: the records of the other tests here without
+    # their process noise (their shapes, so the output error program is the one they compile).
+    man = _turbulent_maneuver(3, F=np.zeros((2, 2)))
     oem = pj.estimate(model, man, start=START_30, schedule=[("coupled", 20)], rtol=1e-12)
     oem = pj.estimate(model, man, start=oem.estimates, schedule=[("coupled", 20)], rtol=1e-12)  # polished
     fem = estimate_fem(model, man, start=START_30, process_noise={"alpha": 0.0, "q": 0.0},
@@ -136,7 +139,7 @@ def test_a_filter_that_cannot_be_stabilised_is_reported():
 def test_bad_input_names_the_field(kwargs, match):
     model = H.stable_model()
     with pytest.raises(ValueError, match=match):
-        estimate_fem(model, H.stable_maneuver(n=50), **kwargs)
+        estimate_fem(model, _turbulent_maneuver(0, n=50), **kwargs)  # NumPy data: nothing to compile
 
 
 def test_gain_is_the_steady_state_kalman_gain_of_the_discretised_model():
@@ -160,14 +163,21 @@ def test_gradient_through_the_implicit_riccati_derivative_matches_central_differ
     """The innovations' gradient (forward mode, the Riccati solution differentiated implicitly)."""
     from ped_jax._seam import fem_functions
 
+    import jax
+
     z0, cost, gradient = fem_functions(H.stable_model(), _turbulent_maneuver(2, n=200), start=START_30,
                                        process_noise=["alpha", "q"])
-    g = np.asarray(gradient(z0))
-    for i in range(z0.shape[0]):
-        h = 1e-5 * max(1.0, abs(float(z0[i])))
-        e = np.zeros(z0.shape[0])
-        e[i] = h
-        fd = (float(cost(z0 + e)) - float(cost(z0 - e))) / (2 * h)
+    z0 = np.asarray(z0)
+    n = z0.shape[0]
+    h = 1e-5 * np.maximum(1.0, np.abs(z0))
+    steps = np.diag(h)
+    points = np.concatenate([z0 + steps, z0 - steps])  # every parameter's central difference, as before
+    # One compiled program (the gradient and the cost at all 2n points, one after another in a
+    # lax.map: each cost the same program as alone) instead of the likelihood eagerly, op by op.
+    g, c = jax.jit(lambda z, pts: (gradient(z), jax.lax.map(cost, pts)))(z0, points)
+    g, c = np.asarray(g), np.asarray(c)
+    for i in range(n):
+        fd = (float(c[i]) - float(c[n + i])) / (2 * h[i])
         assert abs(fd - g[i]) <= 1e-7 * max(abs(g[i]), 1e-3 * np.max(np.abs(g))), (i, fd, g[i])
 
 
@@ -189,7 +199,8 @@ def test_a_full_process_noise_matrix_is_estimated():
 
 
 def test_the_extended_filter_of_a_linear_model_is_the_steady_state_filter():
-    model, man = H.stable_model(), _turbulent_maneuver(4, n=300)
+    # 500 samples, as the other records here: the steady-state program is theirs (compiled once)
+    model, man = H.stable_model(), _turbulent_maneuver(4)
     kw = dict(start=START_30, process_noise=["alpha", "q"], rtol=1e-10, max_iterations=40)
     steady = estimate_fem(model, man, **kw)
     extended = estimate_fem(model, man, filter_form="extended", **kw)
