@@ -175,8 +175,9 @@ def test_estimate_structured_equals_dense_unstable_fighter():
 def test_estimate_structured_equals_dense_nonlinear_and_does_not_retrace():
     base = BM.longitudinal_model()
     model = pj.Model(base.states, base.inputs, base.outputs, BM.state_fn, base.output_fn, base.parameters)
-    ms = [BM.longitudinal_maneuver(n=150, seed=3, name="a"),
-          BM.longitudinal_maneuver(n=150, amplitude=-0.02, seed=4, name="b")]
+    # 120 samples, as the records above: their simulation program makes these too
+    ms = [BM.longitudinal_maneuver(n=120, seed=3, name="a"),
+          BM.longitudinal_maneuver(n=120, amplitude=-0.02, seed=4, name="b")]
     kw = dict(start=BM.longitudinal_start(), schedule=[("decoupled", 8)], initial_states=["alpha"],
               output_biases=["nz"], state_biases=["q"])
     dense = pj.estimate(model, ms, **kw)
@@ -189,7 +190,8 @@ def test_estimate_structured_equals_dense_nonlinear_and_does_not_retrace():
 
 
 def test_bad_jacobian_option():
-    model, man = H.stable_model(), H.stable_maneuver(n=50)
+    t = np.arange(50) * 0.02  # NumPy data (the option is refused before anything runs): nothing to compile
+    model, man = H.stable_model(), pj.Maneuver(t, {"de": np.sin(t)}, {"alpha": np.zeros(50), "q": np.zeros(50)})
     with pytest.raises(ValueError, match="jacobian"):
         pj.estimate(model, man, jacobian="sparse")
     with pytest.raises(ValueError, match="jacobian"):
