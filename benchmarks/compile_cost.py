@@ -17,10 +17,11 @@ A throw-away program is compiled first, so that JAX's own first-compile costs fa
 neither side.
 
 Cases: the HFB-320 record (``$PED_JAX_HFB320``; 601 samples, 11 derivatives) and the
-paper-like nonlinear longitudinal model (benchmarks/models.py).
+paper-like nonlinear longitudinal model (benchmarks/models.py); ``--quick``: the 2-state
+short period with ``sin(alpha)`` (120 samples, a batch of 4), the cheapest to compile.
 
     python benchmarks/compile_cost.py            # full run
-    python benchmarks/compile_cost.py --quick    # smoke run (CI): small sizes
+    python benchmarks/compile_cost.py --quick    # smoke run (CI): the short period
 
 Prints a table and writes benchmarks/results/compile_cost.json (``--quick``:
 compile_cost_quick.json).
@@ -146,8 +147,8 @@ def _case(clock, title, model, man, kw, batch, quick):
     row.update(status=r.status.value, iterations=r.iterations)
     rows.append(row)
     if batch:
-        ms = [BM.longitudinal_maneuver(n=man.n_samples, seed=s) for s in range(batch)] if title.startswith("paper") \
-            else [man] * batch
+        noisy = {"paper": BM.longitudinal_maneuver, "short": BM.short_period_maneuver}.get(title.split()[0])
+        ms = [noisy(n=man.n_samples, seed=s) for s in range(batch)] if noisy else [man] * batch
         row, rs = _row(clock, calls, f"batch of {batch}", lambda: pj.estimate_batch(model, ms, **kw),
                        lambda: pj.estimate_batch(model, ms, **kw), 1 if quick else 3)
         row.update(status=collections.Counter(r.status.value for r in rs))
@@ -160,9 +161,11 @@ def _case(clock, title, model, man, kw, batch, quick):
 
 
 def _cases(quick: bool):
-    n = 120 if quick else BM.N_PAPER
+    if quick:  # the cheapest model with trigonometry (2 states, one sin(alpha)); data built in NumPy
+        return [("short period with sin(alpha), 2 states", BM.short_period_model(), BM.short_period_maneuver(n=120),
+                 {"start": BM.short_period_start()}, 4)]
     out = [("paper-like nonlinear longitudinal model", BM.longitudinal_model(),
-            BM.longitudinal_maneuver(n=n), {"start": BM.longitudinal_start()}, 8 if quick else 256)]
+            BM.longitudinal_maneuver(n=BM.N_PAPER), {"start": BM.longitudinal_start()}, 256)]
     record = os.environ.get("PED_JAX_HFB320")
     if record and not quick:
         from ped_jax.models import hfb320

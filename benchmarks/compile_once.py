@@ -14,7 +14,7 @@ on the paper-like nonlinear longitudinal model (benchmarks/models.py):
   rebuilt for every call).
 
     python benchmarks/compile_once.py            # full run
-    python benchmarks/compile_once.py --quick    # smoke run (CI): a stable 3-state linear fighter
+    python benchmarks/compile_once.py --quick    # smoke run (CI): a 2-state linear short period
 
 Prints a table and writes benchmarks/results/compile_once.json (``--quick``:
 compile_once_quick.json).
@@ -49,10 +49,10 @@ TARGETS = {"fresh_process_s": 5.0, "cached_process_s": 3.0, "default_schedule_co
 
 def _problem(quick: bool):
     record = os.environ.get("PED_JAX_HFB320")
-    if quick:  # small programs (3 states, linear), data built in NumPy: the processes stay cheap
-        return ("stable fighter (the fighter's linear alpha, q, theta equations, Ma < 0), 236 samples",
-                lambda: BM.stable_fighter_model(key="compile_once"),  # its own programs: traces counted
-                BM.stable_fighter_maneuver, {"start": BM.stable_fighter_start()})
+    if quick:  # the smallest programs (2 states, linear), data built in NumPy: the processes stay cheap
+        return ("short period (linear alpha, q; 5 derivatives), 100 samples",
+                lambda: BM.short_period_model(key="compile_once", linear=True),  # its own programs: traces counted
+                lambda: BM.short_period_maneuver(n=100, linear=True), {"start": BM.short_period_start()})
     if record:
         from ped_jax.models import hfb320
         return "HFB-320 record", hfb320.model, lambda: hfb320.load_record(record), {}

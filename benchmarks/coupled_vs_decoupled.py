@@ -35,6 +35,9 @@ import ped_jax as pj
 
 COUPLINGS = ("coupled", "q decoupled", "decoupled")
 MAX_ITERATIONS = 20
+# the pieces timed beside the estimates (quick: not the dense Jacobian as the solver computes it,
+# one program less per coupling to compile; its columns hold NaN)
+PIECES = ("residual", "jacobian_dense", "jacobian_dense_solver", "jacobian_structured", "jax_fd", "jacrev")
 
 
 # -- the cases -------------------------------------------------------------------------------
@@ -160,8 +163,7 @@ def run(quick=False, repeats=None, cases=None, couplings=None, scipy_repeats=Non
             key = f"{cname}/{cp}"
             prob = C.Problem(model, [man], start, cp)
             problems[key] = prob
-            for what in ("residual", "jacobian_dense", "jacobian_dense_solver", "jacobian_structured",
-                         "jax_fd", "jacrev"):
+            for what in PIECES if not quick else tuple(w for w in PIECES if w != "jacobian_dense_solver"):
                 timer.add(f"{key}/{what}", lambda prob=prob, what=what: prob.call(what))
             kw = dict(start=start, schedule=[(cp, MAX_ITERATIONS)])
             timer.add(f"{key}/estimate_structured",
@@ -359,7 +361,8 @@ def markdown(report, cases) -> str:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true",
-                    help="smoke run: one repeat, no dense estimation, the scipy peer on the decoupled equations only")
+                    help="smoke run: one repeat, no dense estimation, no solver's-view dense Jacobian, "
+                    "the scipy peer on the decoupled equations only")
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--scipy-repeats", type=int, default=None)
     ap.add_argument("--cases", default=None, help="comma list of: stable, unstable")

@@ -204,17 +204,37 @@ def chain_model(n_params: int, nx: int = 6):
     return model, truth
 
 
-def chain_maneuver(model, n: int, dt: float = 0.02, noise: float = 1e-3, seed: int = 0, name="chain"):
-    """A 3211 then a multisine (the same frequencies for any length), outputs = states + noise."""
+def chain_maneuver(model, n: int, dt: float = 0.02, noise: float = 1e-3, seed: int = 0, name="chain",
+                   numpy: bool = False):
+    """A 3211 then a multisine (the same frequencies for any length), outputs = states + noise.
+
+    ``numpy``: simulated in NumPy (RK4 at the sample rate, the input linear between samples, as
+    ``ped_jax.simulate`` integrates; the model at its parameters' values), so building it
+    compiles nothing (the --quick runs); else by ``ped_jax.simulate`` (a program per length)."""
     t = np.arange(n) * dt
     u = examples.multistep_3211(t, t_start=0.5, unit=0.5, amplitude=1.0)
     for k, (f, ph) in enumerate(((0.07, 0.0), (0.19, 1.0), (0.41, 2.0), (0.83, 0.5))):
         u = u + 0.25 * np.sin(2 * np.pi * f * t + ph)
     states = model.states
-    blank = pj.Maneuver(t, {"u": u}, {}, initial_state={s: 0.0 for s in states})
-    sim = pj.simulate(model, blank)
+    if numpy:
+        F, G = (np.asarray(a, dtype=np.float64) for a in model.matrices(model.default_params())[:2])
+        X = np.zeros((n, len(states)))
+        x = X[0]
+        for k in range(n - 1):
+            um = 0.5 * (u[k] + u[k + 1])
+            k1 = F @ x + G[:, 0] * u[k]
+            k2 = F @ (x + 0.5 * dt * k1) + G[:, 0] * um
+            k3 = F @ (x + 0.5 * dt * k2) + G[:, 0] * um
+            k4 = F @ (x + dt * k3) + G[:, 0] * u[k + 1]
+            x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            X[k + 1] = x
+        sim_states = {s: X[:, i] for i, s in enumerate(states)}
+    else:
+        blank = pj.Maneuver(t, {"u": u}, {}, initial_state={s: 0.0 for s in states})
+        sim = pj.simulate(model, blank)
+        sim_states = {s: sim.state(s) for s in states}
     rng = np.random.default_rng(seed)
-    out = {s: sim.state(s) + noise * rng.standard_normal(n) for s in states}
+    out = {s: sim_states[s] + noise * rng.standard_normal(n) for s in states}
     return pj.Maneuver(t, {"u": u}, out, name=name)
 
 
@@ -339,3 +359,76 @@ def stable_fighter_maneuver(n=N_PAPER, dt=DT, amplitude=0.02, seed=0) -> pj.Mane
 def stable_fighter_start() -> dict:
     """The unstable fighter's start offsets (60-125 %) on the stable truth."""
     return {k: STABLE_FIGHTER_TRUTH[k] * (1.0 + v / 100.0) for k, v in UNSTABLE_OFFSETS_PCT.items()}
+
+
+# -- a short period with a sine: the cheapest nonlinear case (the --quick runs that compile from cold) --
+SHORT_PERIOD_STATES = ("alpha", "q")
+SHORT_PERIOD_TRUTH = {"Za": -1.2, "Zeta": -0.15, "Ma": -24.0, "Mq": -1.5, "Meta": 12.0}  # the stable fighter's
+
+
+def short_period_state_fn(x, u, p, xp=None):
+    """alpha' = Za alpha + q + Zeta eta,  q' = Ma sin(alpha) + Mq q + Meta eta.
+
+    The sine in one equation only: a program holds one sine per evaluation of the equations
+    (a sine in both rows is evaluated twice where the rows are decoupled)."""
+    import jax.numpy as jnp
+
+    xp = jnp if xp is None else xp
+    return xp.stack([p["Za"] * x[0] + x[1] + p["Zeta"] * u[0],
+                     p["Ma"] * xp.sin(x[0]) + p["Mq"] * x[1] + p["Meta"] * u[0]])
+
+
+def short_period_output_fn(x, u, p, xp=None):
+    import jax.numpy as jnp
+
+    xp = jnp if xp is None else xp
+    return xp.stack([x[0], x[1]])
+
+
+def short_period_model(key=None, linear=False, name=None):
+    """Two states (alpha, q), one input (eta), both measured; 5 derivatives, all free.
+
+    ``linear`` False: the equations above (one ``sin(alpha)``: a program with sines);
+    True: their linearisation as a :class:`ped_jax.LinearModel`.  ``key`` as for
+    :func:`stable_fighter_model`.
+    """
+    if linear:
+        return pj.LinearModel(SHORT_PERIOD_STATES, ("eta",), SHORT_PERIOD_STATES, dict(SHORT_PERIOD_TRUTH),
+                              F=[["Za", 1.0], ["Ma", "Mq"]], G=[["Zeta"], ["Meta"]],
+                              name=name or "short period (linear)", key=key)
+    params = {k: pj.Parameter(v) for k, v in SHORT_PERIOD_TRUTH.items()}
+    return pj.Model(SHORT_PERIOD_STATES, ("eta",), SHORT_PERIOD_STATES, short_period_state_fn,
+                    short_period_output_fn, params, name=name or "short period, sin(alpha)", key=key)
+
+
+def short_period_maneuver(n=120, dt=0.025, amplitude=0.05, seed=0, linear=False, name="3211") -> pj.Maneuver:
+    """A 3211 canard maneuver of the short period (nonlinear unless ``linear``) with the fighter's
+    noise, simulated in NumPy (RK4 at the sample rate, the input linear between samples, as the
+    estimator integrates): building it compiles nothing."""
+    t = np.arange(n) * dt
+    unit = min(0.3, t[-1] / 8.5)
+    eta = examples.multistep_3211(t, t_start=0.7 * unit, unit=unit, amplitude=amplitude)
+    p = SHORT_PERIOD_TRUTH
+    sin = (lambda a: a) if linear else math.sin
+
+    def f(x, u):
+        return np.array([p["Za"] * x[0] + x[1] + p["Zeta"] * u, p["Ma"] * sin(x[0]) + p["Mq"] * x[1] + p["Meta"] * u])
+
+    X = np.zeros((n, 2))
+    x = X[0]
+    for k in range(n - 1):
+        um = 0.5 * (eta[k] + eta[k + 1])
+        k1 = f(x, eta[k])
+        k2 = f(x + 0.5 * dt * k1, um)
+        k3 = f(x + 0.5 * dt * k2, um)
+        k4 = f(x + dt * k3, eta[k + 1])
+        x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        X[k + 1] = x
+    rng = np.random.default_rng(seed)
+    outputs = {s: X[:, i] + UNSTABLE_NOISE[s] * rng.standard_normal(n) for i, s in enumerate(SHORT_PERIOD_STATES)}
+    return pj.Maneuver(t, {"eta": eta}, outputs, name=name)
+
+
+def short_period_start() -> dict:
+    """The unstable fighter's start offsets (60-125 %) on the short period's truth."""
+    return {k: SHORT_PERIOD_TRUTH[k] * (1.0 + v / 100.0) for k, v in UNSTABLE_OFFSETS_PCT.items()}

@@ -48,9 +48,9 @@ def _chain(n_params):  # one model object per size, so equal shapes share a comp
     return BM.chain_model(n_params)
 
 
-def _chain_problem(n_params, n, seed=0):
+def _chain_problem(n_params, n, seed=0, numpy=False):
     model, truth = _chain(n_params)
-    man = BM.chain_maneuver(model, n, seed=seed)
+    man = BM.chain_maneuver(model, n, seed=seed, numpy=numpy)
     rng = np.random.default_rng(7)
     start = {k: v * (1.0 + 0.15 * rng.choice([-1.0, 1.0])) for k, v in truth.items()}
     return model, man, start, truth
@@ -64,17 +64,18 @@ def _time_estimates(calls: dict, repeats: int) -> C.Interleaved:
     return timer
 
 
-def sweep_chain(values, kind, jacobians, repeats, schedule=(("coupled", 30),), pieces_at=None):
+def sweep_chain(values, kind, jacobians, repeats, schedule=(("coupled", 30),), pieces_at=None, numpy=False):
     """kind 'N': values are sample counts; kind 'params': free-parameter counts.
 
     ``schedule`` None: ped_jax's default (decoupled 4, then coupled 20).  The residual and the
     Jacobians are timed coupled at the start values, at every size or those in ``pieces_at``
     (the others' rows hold NaN: each size of each is a program of its own to compile).
+    ``numpy``: the data simulated in NumPy (no simulation program to compile per size).
     """
     rows = []
     for v in values:
         n_params, n = (N_PARAMS_FOR_N, v) if kind == "N" else (v, N_FOR_PARAMS)
-        model, man, start, _ = _chain_problem(n_params, n)
+        model, man, start, _ = _chain_problem(n_params, n, numpy=numpy)
         results = {}
         calls = {}
         for jac in jacobians:
@@ -167,15 +168,19 @@ def sweep_batch(Ms, jacobians, repeats, models):
     return out
 
 
-def count_traces(jacobians, quick=False):
+def count_traces(jacobians, quick=False, n=None):
     """Programs traced (ped_jax._seam.trace_counts): first estimate, new data of the same shape
-    (and, unless quick: a batch, a batch of new data, a new shape)."""
-    model, truth = BM.chain_model(5)
+    (and, unless quick: a batch, a batch of new data, a new shape).
+
+    ``n`` (quick): the N sweep's model and schedule at ``n`` samples, data simulated in NumPy,
+    counted before the sweep runs: the programs the sweep's first size then reuses."""
+    model, truth = _chain(N_PARAMS_FOR_N) if n else BM.chain_model(5)
     base = model
     out = {}
     for jac in jacobians:
-        kw = dict(start={k: 1.2 * v for k, v in truth.items()}, schedule=[("coupled", 10)], jacobian=jac)
-        a, b = BM.chain_maneuver(base, 400, seed=1), BM.chain_maneuver(base, 400, seed=2)
+        kw = dict(start={k: 1.2 * v for k, v in truth.items()}, schedule=[("coupled", 30 if n else 10)],
+                  jacobian=jac)
+        a, b = (BM.chain_maneuver(base, n or 400, seed=s, numpy=bool(n)) for s in (1, 2))
         counts = {}
 
         def count(key, fn):
@@ -336,20 +341,26 @@ def run(quick=False, repeats=None, jacobians=None, Ns=None, Ps=None, Ms=None, ba
     report["sections"] = list(sections)
     report["N_sweep"] = report["params_sweep"] = []
     report["batch"], report["traces"] = {}, {}
-    # quick: the residual and Jacobians at the first size only (the estimates at every size)
+    # quick: the residual and Jacobians at the first size only (the estimates at every size), the data
+    # simulated in NumPy, and the traces counted first, on the N sweep's first problem (whose programs
+    # the sweep then reuses: one estimate program less to compile)
+    if "traces" in sections and quick and "N" in sections:
+        print("traces:", flush=True)
+        report["traces"] = count_traces(jacobians, quick, n=Ns[0])
     if "N" in sections:
         print("samples N:", flush=True)
-        report["N_sweep"] = sweep_chain(Ns, "N", jacobians, repeats, pieces_at=Ns[:1] if quick else None)
+        report["N_sweep"] = sweep_chain(Ns, "N", jacobians, repeats, pieces_at=Ns[:1] if quick else None,
+                                        numpy=quick)
     if "params" in sections:
         print("parameters:", flush=True)
         # with 40 parameters the coupled simulation runs away from the start values: decouple first
         report["params_sweep"] = sweep_chain(Ps, "params", jacobians, repeats, schedule=None,
-                                             pieces_at=Ps[:1] if quick else None)
+                                             pieces_at=Ps[:1] if quick else None, numpy=quick)
     if "batch" in sections:
         print("batch M:", flush=True)
         report["batch"] = sweep_batch(Ms, jacobians, repeats, batch_models or (
             ("fighter",) if quick else ("longitudinal", "fighter")))
-    if "traces" in sections:
+    if "traces" in sections and not report["traces"]:
         print("traces:", flush=True)
         report["traces"] = count_traces(jacobians, quick)
     rows = report["N_sweep"]

@@ -46,7 +46,8 @@ def test_coupled_vs_decoupled_quick(tmp_path, capsys):
 
 
 def test_scaling_quick(tmp_path):
-    report = scaling.main(["--quick", "--N", "250,500", "--M", "2", "--sections", "N,batch,traces",
+    # M = 16: the lanes of batch_rounds' quick run (the same fighter, schedule and data): programs shared
+    report = scaling.main(["--quick", "--N", "250,500", "--M", "16", "--sections", "N,batch,traces",
                            "--batch-models", "fighter", "--out", str(tmp_path)])
     assert (tmp_path / "scaling_quick.json").exists() and (tmp_path / "scaling_quick.png").stat().st_size > 0
     truth = scaling._chain(scaling.N_PARAMS_FOR_N)[1]
