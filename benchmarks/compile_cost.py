@@ -147,7 +147,8 @@ def _case(clock, title, model, man, kw, batch, quick):
     row.update(status=r.status.value, iterations=r.iterations)
     rows.append(row)
     if batch:
-        noisy = {"paper": BM.longitudinal_maneuver, "short": BM.short_period_maneuver}.get(title.split()[0])
+        noisy = next((f for head, f in (("paper", BM.longitudinal_maneuver), ("short", BM.short_period_maneuver))
+                      if title.startswith(head)), None)
         ms = [noisy(n=man.n_samples, seed=s) for s in range(batch)] if noisy else [man] * batch
         row, rs = _row(clock, calls, f"batch of {batch}", lambda: pj.estimate_batch(model, ms, **kw),
                        lambda: pj.estimate_batch(model, ms, **kw), 1 if quick else 3)
