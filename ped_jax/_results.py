@@ -15,6 +15,7 @@ import numpy as np
 
 from ._filter_info import FilterInfo
 from ._io import write_atomic
+from ._json_check import check_document
 from ._residuals import ResidualDiagnostics
 from ._status import Status
 from ._summary import missing_std, summary_text
@@ -309,6 +310,7 @@ class EstimationResult:
         if not isinstance(d, dict) or d.get("format") not in _FORMATS:
             raise ValueError(f"from_json: {where} is not a ped_jax EstimationResult document "
                              f"(expected \"format\": \"{FORMAT}\")")
+        check_document(d, where)
         try:
             return cls._from_dict(d)
         except KeyError as err:
