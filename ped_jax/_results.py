@@ -307,6 +307,8 @@ class EstimationResult:
             what = "truncated" if _json_prefix(text) else "not valid JSON"
             raise ValueError(f"from_json: {where} is {what} (line {err.lineno}, column {err.colno}: "
                              f"{err.msg})") from None
+        except ValueError as err:  # e.g. an integer of more digits than Python converts
+            raise ValueError(f"from_json: {where} is not a ped_jax EstimationResult document ({err})") from None
         if not isinstance(d, dict) or d.get("format") not in _FORMATS:
             raise ValueError(f"from_json: {where} is not a ped_jax EstimationResult document "
                              f"(expected \"format\": \"{FORMAT}\")")

@@ -13,6 +13,15 @@ if TYPE_CHECKING:
     from ._results import EstimationResult
 
 
+def _fixed_value(r, name: str) -> float:
+    """A fixed parameter's value; the filter error method's fixed measurement noise ``R_<output>``
+    is not a model parameter and stands on R's diagonal."""
+    if name in r.params or not name.startswith("R_") or name[2:] not in r.outputs:
+        return r.params[name]
+    i = r.outputs.index(name[2:])
+    return float((r.R if r.R.ndim == 2 else r.R[0])[i, i])
+
+
 def summary_text(r: EstimationResult, reference: Mapping[str, float] | None,
                  modes: Model | Modes | None) -> str:
     """The text of :meth:`EstimationResult.summary` (``modes`` as given there)."""
@@ -43,7 +52,7 @@ def summary_text(r: EstimationResult, reference: Mapping[str, float] | None,
     if ref or m_ref:
         lines.append("offset: estimate - reference, in % of |reference| and in classical CR std")
     if r.fixed:
-        lines.append("fixed: " + ", ".join(f"{n} = {r.params[n]:.6g}" for n in r.fixed))
+        lines.append("fixed: " + ", ".join(f"{n} = {_fixed_value(r, n):.6g}" for n in r.fixed))
     if any(r.maneuver_params.values()):
         lines += _maneuver_table(r, m_ref)
     Rs = r.R if r.R.ndim == 3 else r.R[None]

@@ -109,6 +109,13 @@ def test_summary_flags_a_filter_that_fails_its_checks(case):
     assert "constraint diag(KC) <= 1: ACTIVE" in text
 
 
+def test_summary_names_a_fixed_measurement_noise_with_its_value(case):
+    """estimate_fem(..., fixed=["R_alpha"]): R_alpha is no model parameter; its value is on R's diagonal."""
+    _, fem = case
+    text = dataclasses.replace(fem, fixed=tuple(fem.fixed) + ("R_alpha",)).summary()
+    assert f"R_alpha = {fem.R[0, 0]:.6g}" in text
+
+
 def test_every_plot_accepts_a_filter_error_result(case, tmp_path):
     man, fem = case
     fig = plot.time_histories(fem, man)

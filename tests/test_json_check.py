@@ -130,3 +130,10 @@ def test_the_documents_to_json_writes_still_read(kind, request):
     back = pj.EstimationResult.from_json(good)
     assert back.to_json() == good
     back.summary()
+
+
+def test_a_number_python_cannot_read_names_the_file(tmp_path):
+    path = tmp_path / "huge.json"
+    path.write_text('{"format": 1, "params": {"Ma": ' + "9" * 5000 + "}}")
+    with pytest.raises(ValueError, match=r"from_json: file '.*huge\.json' is not a ped_jax EstimationResult document"):
+        pj.EstimationResult.from_json(path)
