@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 
 import ped_jax as pj
+from ped_jax import _campaign_io as cio
 from ped_jax.__main__ import main
+from ped_jax._campaign_config import load
 import helpers as H
 
 DT, N, N_SHORT = 0.02, 150, 120
@@ -30,12 +32,26 @@ def truth(mach: float) -> dict:
     return {"Za": -1.5 - 1.0 * d, "Zde": -0.2, "Ma": -8.0 - 12.0 * d, "Mq": -2.5 - 2.0 * d, "Mde": -10.0 - 5.0 * d}
 
 
+def short_period(p: dict, t: np.ndarray, de: np.ndarray) -> np.ndarray:
+    """alpha, q of helpers.stable_model with parameters ``p`` from rest: RK4 in NumPy, the input
+    linear between samples (as pj.simulate takes it; no program to compile for the data)."""
+    F, G = np.array([[p["Za"], 1.0], [p["Ma"], p["Mq"]]]), np.array([p["Zde"], p["Mde"]])
+    x = np.zeros((len(t), 2))
+    for k in range(len(t) - 1):
+        h, u0, u1 = t[k + 1] - t[k], de[k], de[k + 1]
+        k1 = F @ x[k] + G * u0
+        k2 = F @ (x[k] + 0.5 * h * k1) + G * (0.5 * (u0 + u1))
+        k3 = F @ (x[k] + 0.5 * h * k2) + G * (0.5 * (u0 + u1))
+        k4 = F @ (x[k] + h * k3) + G * u1
+        x[k + 1] = x[k] + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
 def record(mach: float, seed: int, n: int = N) -> pj.Maneuver:
     t = np.arange(n) * DT
     de = H.multistep_3211(t, t_start=0.2, unit=0.3, amplitude=0.02)
-    blank = pj.Maneuver(t, {"de": de}, {"alpha": np.zeros(n), "q": np.zeros(n)})
-    sim = pj.simulate(H.stable_model().with_parameters(truth(mach)), blank)
-    clean = pj.Maneuver(t, {"de": de}, {"alpha": sim.state("alpha"), "q": sim.state("q")})
+    x = short_period(truth(mach), t, de)
+    clean = pj.Maneuver(t, {"de": de}, {"alpha": x[:, 0], "q": x[:, 1]})
     return H.with_noise(clean, NOISE, seed)
 
 
@@ -140,7 +156,8 @@ def test_straight_campaign_table_estimates_and_files(campaign):
 
 
 def test_interrupted_campaign_resumes_where_it_stopped(campaign):
-    d, cfg, straight = campaign
+    d, _, straight = campaign
+    cfg = write_config(d, "no_plots.toml", extra="plots = false")  # the same configuration: plots are not in it
     out, first, k = d / "interrupted", [], 6
 
     def stop_after_k(row):
@@ -175,7 +192,7 @@ def test_a_different_configuration_is_refused_unless_forced(campaign, tmp_path):
     d, _, _ = campaign
     out = tmp_path / "copy"
     shutil.copytree(d / "straight", out)
-    changed = write_config(d, "changed.toml", rtol=1e-7)
+    changed = write_config(d, "changed.toml", rtol=1e-7, extra="plots = false")
     before = {p.name: p.read_bytes() for p in (out / "results").iterdir()}
     with pytest.raises(ValueError, match=r"out_dir: .*different configuration \(\[estimation\] differs\).*--force"):
         pj.run_campaign(changed, out)
@@ -218,7 +235,7 @@ def test_command_line_end_to_end_with_resume_and_stale_refusal(campaign, capsys)
     assert main(["campaign", str(cfg), "--out", str(out), "--quiet"]) == 0
     printed = capsys.readouterr()
     assert "(0 estimated now, 5 finished earlier)" in printed.out and printed.err == ""
-    changed = write_config(d, "small2.toml", table="small.csv", against='["mach"]')
+    changed = write_config(d, "small2.toml", table="small.csv", against='["mach"]', extra="plots = false")
     changed.write_text(changed.read_text().replace('["coupled", 12]', '["coupled", 11]'))
     assert main(["campaign", str(changed), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
@@ -285,6 +302,7 @@ def test_an_edited_model_function_is_a_different_configuration(tmp_path):
     res = pj.run_campaign(cfg, tmp_path / "out", base=tmp_path)  # nothing to estimate: the file is missing
     assert [(r.status, r.failed) for r in res.rows] == [("error", True)] and "not found" in res.rows[0].message
     assert (tmp_path / "out" / "campaign_record.png").is_file()
+    cfg["campaign"]["plots"] = False  # not in the configuration's fingerprint
     pj.run_campaign(cfg, tmp_path / "out", base=tmp_path)  # the same configuration: accepted
     (tmp_path / "plane.py").write_text(PLANE.replace("ONE", "0.9"))
     with pytest.raises(ValueError, match=r"different configuration \(the model as built differs\)"):
@@ -367,9 +385,11 @@ def test_a_second_ctrl_c_exits_cleanly_with_the_results_kept(campaign, tmp_path)
     d, _, _ = campaign
     cfg, out, flag = _short_campaign(d, tmp_path, model="helpers:stable_model_slow_exit"), tmp_path / "out", \
         tmp_path / "exit.flag"
-    pj.run_campaign(cfg, out)
-    for p in (out / "results").glob("s1.*"):  # as if interrupted before s1
-        p.unlink()
+    # the folder as a run interrupted before s1 leaves it: the manifest, s0's result, its record's hash
+    plan, s0 = load(cfg, None), tmp_path / "flights" / "s0.csv"
+    cio.write_manifest(out, plan.fingerprint, plan.sections, pj.__version__)
+    shutil.copy(d / "straight" / "results" / "s0.json", out / "results" / "s0.json")
+    cio.write_record_hash(out, "s0", cio.record_hash(s0), s0)
     kept = {p.name: p.read_bytes() for p in (out / "results").iterdir()}
     repo = Path(__file__).resolve().parent.parent
     proc = subprocess.Popen([sys.executable, "-m", "ped_jax", "campaign", str(cfg), "--out", str(out)],

@@ -6,11 +6,13 @@ import json
 import logging
 import os
 import re
+import runpy
 import signal
 import subprocess
 import sys
 import tempfile
 import textwrap
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +32,7 @@ START = H.offsets(H.STABLE_TRUTH, {"Za": 40.0, "Zde": 30.0, "Ma": -30.0, "Mq": 5
 def data_dir(tmp_path_factory):
     """A simulated 3211 record saved as CSV with a column map (headers unlike channel names)."""
     d = tmp_path_factory.mktemp("cli")
-    man = H.with_noise(H.stable_maneuver(n=300), NOISE, seed=11)
+    man = H.with_noise(H.stable_maneuver(n=400), NOISE, seed=11)  # n as "not a model" below: one program
     rows = np.stack([man.time, man["de"], np.degrees(man["alpha"]), man["q"]], axis=1)
     np.savetxt(d / "flight.csv", rows, delimiter=",", header="TIME,ELEV,AOA_DEG,Q", comments="", fmt="%.17g")
     (d / "mymodel.py").write_text(textwrap.dedent("""
@@ -117,7 +119,7 @@ def test_end_to_end(data_dir, tmp_path, capsys, caplog):
 def test_model_from_a_file_and_fixed_parameter(data_dir, tmp_path, capsys):
     body = GOOD.format(t_end=5.98, **START).replace('"helpers:stable_model"', '"mymodel.py:make"')
     body = body.replace("Mde = {0}".format(START["Mde"]), "Mde = { fixed = true }")
-    body = body.replace('[["decoupled", 3], ["coupled", 20]]', '"coupled"')
+    body = body.replace('[["decoupled", 3], ["coupled", 20]]', '"coupled"').replace('dir = "unused_out"', "plots = false")
     cfg = _config(data_dir, body, "file_model.toml")
     rc = run_config(cfg, out=tmp_path / "o2")
     assert rc == 0, capsys.readouterr().err
@@ -180,14 +182,21 @@ def test_missing_config_file(tmp_path, capsys):
     assert "config: file" in capsys.readouterr().err
 
 
-def test_python_m_ped_jax_exits_nonzero_without_traceback(data_dir):
+def test_python_m_ped_jax_exits_nonzero_without_traceback(data_dir, capsys, monkeypatch):
+    """``python -m ped_jax``'s own code (its ``__main__`` block), run in this process: no second
+    ``import jax`` to pay; an exception escaping it would fail here instead of printing a traceback."""
     cfg = _config(data_dir, GOOD.format(t_end=5.98, **START).replace("t_end", "t_emd"), "cli_broken.toml")
-    proc = subprocess.run([sys.executable, "-m", "ped_jax", "estimate", str(cfg)], cwd=REPO,
-                          capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")]),
-                               "JAX_PLATFORMS": "cpu"})
-    assert proc.returncode == 2
-    assert "data.t_emd: unknown key" in proc.stderr and "Traceback" not in proc.stderr
+    monkeypatch.setattr(sys, "argv", ["python -m ped_jax", "estimate", str(cfg)])
+    handler = signal.getsignal(signal.SIGINT)
+    try:
+        with warnings.catch_warnings(), pytest.raises(SystemExit) as exited:
+            warnings.simplefilter("ignore", RuntimeWarning)  # ped_jax.__main__ imported already (test_campaign)
+            runpy.run_module("ped_jax", run_name="__main__")
+    finally:
+        signal.signal(signal.SIGINT, handler)  # the command line leaves Ctrl-C ignored for its exit
+    assert exited.value.code == 2
+    err = capsys.readouterr().err
+    assert "data.t_emd: unknown key" in err and "Traceback" not in err
 
 
 def test_shipped_hfb320_config_parses(monkeypatch, tmp_path):
@@ -212,8 +221,7 @@ def test_shipped_hfb320_config_parses(monkeypatch, tmp_path):
 
 
 def test_python_m_ped_jax_shows_progress(data_dir, tmp_path):
-    body = GOOD.format(t_end=2.98, **START).replace('[["decoupled", 3], ["coupled", 20]]', '"coupled"')
-    cfg = _config(data_dir, body.replace('dir = "unused_out"', "plots = false"), "cli_ok.toml")
+    cfg = _quick(data_dir, "cli_ok.toml")  # test_end_to_end's program: the compile cache has it
     proc = subprocess.run([sys.executable, "-m", "ped_jax", "estimate", str(cfg), "--out", str(tmp_path / "o")],
                           cwd=REPO, capture_output=True, text=True, timeout=300,
                           env={**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")]),
@@ -226,8 +234,8 @@ def test_python_m_ped_jax_shows_progress(data_dir, tmp_path):
 
 # -- the output folder: checked first, written atomically, a finished estimation never lost ----------
 def _quick(d: Path, name: str) -> Path:
-    """A short coupled run without plots."""
-    body = GOOD.format(t_end=2.98, **START).replace('[["decoupled", 3], ["coupled", 20]]', '"coupled"')
+    """test_end_to_end's estimation (its compiled program) without plots."""
+    body = GOOD.format(t_end=4.98, **START)
     return _config(d, body.replace('dir = "unused_out"', "plots = false"), name)
 
 
@@ -340,8 +348,8 @@ def test_sigint_during_estimation_leaves_no_partial_result(data_dir, tmp_path):
 
 # -- plot options of [output]: degrees and file formats ------------------------------------------------
 def _with_output(d: Path, name: str, lines: str, plots: bool = True) -> Path:
-    """The short coupled run with extra ``[output]`` lines."""
-    body = GOOD.format(t_end=2.98, **START).replace('[["decoupled", 3], ["coupled", 20]]', '"coupled"')
+    """test_end_to_end's estimation with extra ``[output]`` lines."""
+    body = GOOD.format(t_end=4.98, **START)
     return _config(d, body.replace('dir = "unused_out"', f"plots = {str(plots).lower()}\n    {lines}"), name)
 
 
