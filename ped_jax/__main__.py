@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     camp = sub.add_parser("campaign", help="estimate every record of a campaign (resumable; table and plots)")
     camp.add_argument("config", help="path of the campaign's CONFIG.toml")
     camp.add_argument("--out", default=None, help="output folder (overrides [campaign] dir); records with a "
-                      "result there are not estimated again")
+                      "result there are not estimated again, unless their file changed since")
     camp.add_argument("--force", action="store_true",
                       help="discard the results of a campaign made with a different configuration in the "
                       "output folder (default: refuse, exit status 2)")

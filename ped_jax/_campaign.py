@@ -176,10 +176,11 @@ def run_campaign(
             the parsed configuration as a mapping of sections.
         out_dir: the output folder (default: ``[campaign] dir``, else
             ``<config name>_campaign``).  Records with a result there are not
-            estimated again.
+            estimated again, unless their file changed since (``CampaignResult.changed``).
         force: discard the results in ``out_dir`` of a campaign made with a
             different configuration (default: refuse, ``ValueError``).
-        progress: a progress bar with an ETA on stderr (True) or a text stream.
+        progress: a progress bar with an ETA on stderr (True) or a text stream; it also names
+            the records estimated again because their file changed since their result.
         on_result: called with each record's :class:`CampaignRow` once its result is
             written (an exception raised there stops the campaign; what is written
             stays, and a rerun resumes).
@@ -224,8 +225,7 @@ def _run(plan: Plan, out: Path, key: str, force: bool, stream: TextIO | None, on
             except Exception as err:  # noqa: BLE001  (one bad file never stops a campaign)
                 errors[rec.name] = _message(err)
     cio.say(stream, f"campaign: {len(plan.records)} records; {len(resumed)} finished earlier, "
-                    + (f"{len(changed)} to estimate again, " if changed else "")
-                    + f"{len(errors)} not loaded, {len(pending)} to estimate")
+                    f"{len(errors)} not loaded, {len(pending)} to estimate")
     for name, why in changed.items():
         cio.say(stream, f"campaign: {name}: {why}; estimating it again")
     bar = cio.Progress(len(pending), stream)

@@ -347,8 +347,8 @@ def test_a_record_replaced_after_its_result_is_estimated_again(campaign, tmp_pat
     printed = capsys.readouterr().out
     assert "s0: its result has no record hash (an older ped_jax's, or its write was interrupted); " \
            "re-estimated" in printed and "(1 estimated now, 1 finished earlier)" in printed, printed
-    assert (out / "results" / "s0.sha256").read_text().split() == [
-        hashlib.sha256((tmp_path / "flights" / "s0.csv").read_bytes()).hexdigest(), str(tmp_path / "flights" / "s0.csv")]
+    s0 = tmp_path / "flights" / "s0.csv"
+    assert (out / "results" / "s0.sha256").read_text() == f"{hashlib.sha256(s0.read_bytes()).hexdigest()}  {s0}\n"
 
 
 # -- records whose result files would collide ------------------------------------------------------

@@ -119,7 +119,8 @@ def test_end_to_end(data_dir, tmp_path, capsys, caplog):
 def test_model_from_a_file_and_fixed_parameter(data_dir, tmp_path, capsys):
     body = GOOD.format(t_end=5.98, **START).replace('"helpers:stable_model"', '"mymodel.py:make"')
     body = body.replace("Mde = {0}".format(START["Mde"]), "Mde = { fixed = true }")
-    body = body.replace('[["decoupled", 3], ["coupled", 20]]', '"coupled"').replace('dir = "unused_out"', "plots = false")
+    body = body.replace('[["decoupled", 3], ["coupled", 20]]', '"coupled"')
+    body = body.replace('dir = "unused_out"', "plots = false")
     cfg = _config(data_dir, body, "file_model.toml")
     rc = run_config(cfg, out=tmp_path / "o2")
     assert rc == 0, capsys.readouterr().err
