@@ -520,6 +520,9 @@ class _Context:
         """Subclasses of the builtin containers (namedtuple, OrderedDict, defaultdict...)."""
         if isinstance(obj, dict):
             content = self.seq(x for kv in obj.items() for x in kv)
+        elif isinstance(obj, (set, frozenset)):
+            # iteration order follows string hashing, which changes between processes
+            content = self.seq(sorted(obj, key=lambda x: (type(x).__qualname__, repr(x))))
         else:
             content = self.seq(obj)
         extra = [self.walk(getattr(obj, "default_factory", None)), self.walk(_vars(obj))]

@@ -423,3 +423,29 @@ def test_hfb320_fingerprint_is_fast():
         fingerprint(m)
     per_model = (time.perf_counter() - t0) / n
     assert per_call < 0.010 and per_model < 0.010, (per_call, per_model)
+
+
+_PROCESS_FINGERPRINT = """
+import sys
+sys.path.insert(0, sys.argv[1])
+import helpers as H
+from ped_jax._fingerprint import fingerprint
+print(fingerprint(H.stable_model()))
+"""
+
+
+def test_a_model_has_the_same_fingerprint_in_every_process(tmp_path):
+    """Sets are walked in a fixed order: string hashing changes from process to process
+    (PYTHONHASHSEED), and a campaign resumed in a new process compares fingerprints."""
+    import os
+    import subprocess
+    import sys
+
+    tests = os.path.dirname(os.path.abspath(__file__))
+    procs = [subprocess.Popen([sys.executable, "-c", _PROCESS_FINGERPRINT, tests], stdout=subprocess.PIPE,
+                              text=True, env={**os.environ, "PYTHONHASHSEED": seed, "JAX_PLATFORMS": "cpu"})
+             for seed in ("1", "2")]
+    outs = [p.communicate(timeout=120)[0].strip() for p in procs]
+    assert all(p.returncode == 0 for p in procs) and outs[0], outs
+    assert outs[0] == outs[1]
+
