@@ -4,17 +4,23 @@ BIN := $(VENV)/bin
 
 .PHONY: venv demo test docs clean
 
+# The package and what it needs at run time: all `make demo` installs.
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip >/dev/null
-	$(BIN)/pip install -e ".[test]"
+	$(BIN)/pip install -e .
 
-venv: $(BIN)/python
+# The test (and docs) extras, installed once more when pyproject.toml changes.
+$(VENV)/.test-extras: $(BIN)/python pyproject.toml
+	$(BIN)/pip install -e ".[test]"
+	touch $@
+
+venv: $(VENV)/.test-extras
 
 demo: $(BIN)/python
 	$(BIN)/python -m ped_jax demo
 
-test: $(BIN)/python
+test: $(VENV)/.test-extras
 	$(BIN)/python -m pytest -q -n auto
 
 # The documentation site (mkdocs.yml, docs/) into site/, strict: a warning or a broken
