@@ -77,13 +77,25 @@ def shift_products(J, shapes):
     J = np.asarray(J)
     n, out, start = J.shape[1], [], 0
     for N, ny in shapes:
-        Jm = J[start:start + N * ny].reshape(N, ny, n)
+        Jm = J[start:start + N * ny].reshape(N, ny, n).transpose(1, 2, 0)  # time last: contiguous FFTs
         start += N * ny
-        L = 1 << int(math.ceil(math.log2(2 * N)))
-        Jh = np.fft.rfft(Jm, n=L, axis=0)
-        D = np.fft.irfft(np.matmul(np.conj(Jh).transpose(0, 2, 1), Jh), n=L, axis=0)  # shift s at index s mod L
-        out.append(np.concatenate([D[L - N + 1:], D[:N]]) / math.sqrt(N))
+        L = _fft_length(2 * N - 1)  # >= 2N - 1: the circular correlation is the linear one
+        Jh = np.fft.rfft(Jm, n=L, axis=-1)
+        D = np.fft.irfft(np.einsum("yaf,ybf->abf", np.conj(Jh), Jh, optimize=True), n=L, axis=-1)  # shift s at index s mod L
+        out.append(np.concatenate([D[..., L - N + 1:], D[..., :N]], axis=-1).transpose(2, 0, 1) / math.sqrt(N))
     return np.concatenate(out)
+
+
+def _fft_length(k: int) -> int:
+    """The least length >= k with no prime factor above 5 (fast for pocketfft)."""
+    while True:
+        m = k
+        for p in (2, 3, 5):
+            while m % p == 0:
+                m //= p
+        if m == 1:
+            return k
+        k += 1
 
 
 def projection_corrected(B, J, shapes, cov):
