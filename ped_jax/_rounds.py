@@ -35,6 +35,7 @@ SHRINK = 2  # gather the lanes into a bucket this many times smaller once it fit
 MIN_LANES = 4
 AHEAD_THREADS = 2  # threads compiling the smaller buckets ahead of need
 MIN_GATHERED = 16  # ... but not below this: each bucket is a program to compile
+MAX_GATHERED = 64  # and a batch's least bucket is a quarter of its first, clamped to these two
 FINISH_LANES = (8, 64)  # the solutions of finished members are formed this many at a time
 MEMORY_FRACTION = 0.5  # of the device's free memory, for the lanes of a batch
 _WORK_FACTOR = 4  # a lane's temporaries (the Jacobian pass's tangents) over its state and a pass's output
@@ -329,9 +330,17 @@ class _Ahead:
             t.join()
 
 
+def least_bucket(B: int, placement: Placement) -> int:
+    """The least lane bucket of a batch started on B lanes.  Each bucket is a program of
+    4-6 s to compile on 2 CPU cores, and a tail of a few members costs about as much on 64
+    lanes as on 16 (256 members: first call 35 -> 23 s with (256, 128, 64) instead of down
+    to 16, warm 2.0-2.2 s either way)."""
+    return lane_bucket(min(max(MIN_GATHERED, B // 4), MAX_GATHERED), placement.n)
+
+
 def _tail_buckets(B: int, placement: Placement) -> list[int]:
     """The lane buckets the tail of a batch started on B lanes can be gathered into."""
-    least = lane_bucket(MIN_GATHERED, placement.n)
+    least = least_bucket(B, placement)
     out, b = [], B // 2
     while b >= least and b >= placement.n:
         out.append(b)
@@ -350,6 +359,7 @@ def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placeme
     for slot in range(min(B, n_members)):
         member[slot] = queue.pop()
     stats = RoundStats(members=n_members, lane_buckets=(B,))
+    least = least_bucket(B, placement)
     progress = _begin(st, pool, placement.per_lane(member))
     fresh = np.zeros(B, bool)
     start = np.zeros(B, np.int64)  # each lane's pass count at the round's start
@@ -381,7 +391,7 @@ def run_rounds(st: Static, pool: Pool, n_members: int, lanes: int, done, placeme
             if not queue and B > placement.n:
                 # each device keeps its own members: the bucket holds the most any device has
                 most = int((member >= 0).reshape(placement.n, -1).sum(axis=1).max())
-                B2 = max(lane_bucket(most * placement.n, placement.n), lane_bucket(MIN_GATHERED, placement.n))
+                B2 = max(lane_bucket(most * placement.n, placement.n), least)
                 if B2 * SHRINK <= B:
                     slots, local, _ = _device_slots(member >= 0, placement.n, B2 // placement.n, pad="others")
                     progress = placement.lanes(_gather(progress, placement.per_lane(local), placement.mesh))
