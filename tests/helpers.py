@@ -118,12 +118,7 @@ def stable_model_slow_exit() -> pj.LinearModel:
     environment names a file in ``PED_JAX_TEST_EXIT_FLAG``, an exit handler that prints ``exit
     handlers running`` on stderr and waits until that file exists: a test sends its second Ctrl-C
     while the interpreter runs its exit handlers (where JAX's clean_up runs), then makes the file.
-    Registered after JAX's own, so it runs before JAX's clean_up.
-
-    The model has a ``key``: a campaign's fingerprint of a model without one is the fingerprint of its
-    equations, which differs from process to process at present (it walks a set of strings in
-    iteration order, and Python salts string hashes per process), so a campaign begun in-process
-    would be refused as "the model as built differs" in a subprocess."""
+    Registered after JAX's own, so it runs before JAX's clean_up (see :func:`second_ctrl_c`)."""
     import atexit
     import os
     import sys
@@ -141,5 +136,20 @@ def stable_model_slow_exit() -> pj.LinearModel:
         stable_model_slow_exit.registered = True
     return pj.LinearModel(
         states=("alpha", "q"), inputs=("de",), outputs=("alpha", "q"), parameters=dict(STABLE_TRUTH),
-        F=[["Za", 1.0], ["Ma", "Mq"]], G=[["Zde"], ["Mde"]], name="stable short period",
-        key="helpers.stable_model_slow_exit")
+        F=[["Za", 1.0], ["Ma", "Mq"]], G=[["Zde"], ["Mde"]], name="stable short period")
+
+
+def second_ctrl_c(proc, flag, err: list[str]) -> str:
+    """For a ``python -m ped_jax`` process on :func:`stable_model_slow_exit`, interrupted once:
+    reads its stderr until the exit handler runs, sends the second Ctrl-C there, lets the handler
+    finish (``flag``) and returns all of stderr (``err``: the lines read before)."""
+    import signal
+
+    for line in proc.stderr:  # the command has returned; the interpreter is exiting
+        err.append(line)
+        if "exit handlers running" in line:
+            break
+    proc.send_signal(signal.SIGINT)
+    flag.touch()
+    _, rest = proc.communicate(timeout=120)
+    return "".join(err) + rest

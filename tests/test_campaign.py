@@ -401,13 +401,9 @@ def test_a_second_ctrl_c_exits_cleanly_with_the_results_kept(campaign, tmp_path)
     for line in proc.stderr:
         err.append(line)
         if line.startswith("campaign [") and "0/1" in line:  # the bar's first line: estimating starts
-            proc.send_signal(signal.SIGINT)
-        if "exit handlers running" in line:
             break
-    proc.send_signal(signal.SIGINT)  # the second Ctrl-C
-    flag.touch()
-    printed, rest = proc.communicate(timeout=120)
-    err = "".join(err) + rest
+    proc.send_signal(signal.SIGINT)
+    err = H.second_ctrl_c(proc, flag, err)
     assert "exit handlers running" in err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     if proc.returncode == 130:
