@@ -8,6 +8,18 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 sys.path.insert(0, os.path.dirname(__file__))
 
+from helpers import TEST_XLA_FLAGS  # noqa: E402
+
+# Before JAX starts its CPU backend, and inherited by every process a test starts: the tests
+# compile several hundred programs and run most of them for milliseconds, so XLA's lowest
+# backend (LLVM) optimisation level pays.  The suite took 350 s against 450 s on 2 cores (2026-12-18,
+# empty compile cache); the programs run about 2x slower (the warm HFB-320 estimate 161 ms against
+# 75 ms).  No level enables fast-math, so results do not depend on it:
+# tests/test_compile_level.py estimates at the default level in a process of its own and compares.
+# A level the caller set in XLA_FLAGS wins.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
+
 import jax  # noqa: E402
 
 import ped_jax  # noqa: E402,F401  (enables float64)

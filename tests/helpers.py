@@ -7,6 +7,10 @@ import numpy as np
 import ped_jax as pj
 from ped_jax import examples
 
+# XLA_FLAGS the tests run under (set in conftest.py; a process a test starts with its own
+# XLA_FLAGS adds these to them)
+TEST_XLA_FLAGS = "--xla_backend_optimization_level=0"
+
 # -- the paper's 4x4 example (section "Equation Decoupling Technique") -------------
 PAPER_F = np.array([
     [-0.2, -5.0, 0.0, 10.0],

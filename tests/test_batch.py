@@ -11,8 +11,8 @@ import pytest
 import ped_jax as pj
 from ped_jax._seam import estimate_batch_rounds, trace_counts
 
-from helpers import (NONLINEAR_TRUTH, STABLE_TRUTH, nonlinear_maneuver, nonlinear_model, offsets,
-                     stable_maneuver, stable_model, with_noise)
+from helpers import (NONLINEAR_TRUTH, STABLE_TRUTH, TEST_XLA_FLAGS, nonlinear_maneuver, nonlinear_model,
+                     offsets, stable_maneuver, stable_model, with_noise)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -121,7 +121,8 @@ print("WORST", worst, worst_std, sa["lane_buckets"])
 
 
 def test_sharded_equals_unsharded():
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "PED_JAX_CACHE_DIR": "off"}
+    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count=2 {TEST_XLA_FLAGS}",
+           "PED_JAX_CACHE_DIR": "off"}
     r = subprocess.run([sys.executable, "-c", _SHARDED.format(tests=str(REPO / "tests"))], env=env,
                        capture_output=True, text=True, timeout=300, cwd=REPO)
     assert r.returncode == 0, r.stderr[-3000:]

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from helpers import TEST_XLA_FLAGS
+
 import ped_jax as pj
 from ped_jax import examples
 from ped_jax._seam import estimate_batch_rounds
@@ -65,7 +67,7 @@ def _free_port() -> int:
 def _run_two(tmp_path, lane_bytes: int) -> list[dict]:
     """Both processes' JSON; fails as soon as one fails (its peer would wait on it), or at TIMEOUT_S."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # one CPU device per process
-    env |= {"JAX_PLATFORMS": "cpu", "PED_JAX_CACHE_DIR": "off"}
+    env |= {"JAX_PLATFORMS": "cpu", "PED_JAX_CACHE_DIR": "off", "XLA_FLAGS": TEST_XLA_FLAGS}
     port = _free_port()
     outs = [tmp_path / f"process{p}.json" for p in (0, 1)]
     logs = [tmp_path / f"process{p}.log" for p in (0, 1)]
