@@ -10,7 +10,8 @@ offsets (47-125 %), every other derivative fixed at its reference value.
 
 Modules: :mod:`.paper` (the paper's numbers and the targets), :mod:`.runs` (truth,
 estimations, simulations, diagnostics), :mod:`.cpu` (decoupled against coupled CPU time),
-:mod:`.figures` (Figs 1-8), :mod:`.report` (``report.json``, ``table1.md``, the terminal text).
+:mod:`.figures` (Figs 1-8), :mod:`.report` (``report.json``, ``table1.md``, the terminal text),
+:mod:`.ahead` (the later programs compiled in a second thread).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from . import cpu, figures, paper, report, runs
+from .ahead import Ahead
 from .figures import FIGURES
 
 FILES = FIGURES + ("table1.md", "report.json")
@@ -73,23 +75,29 @@ def run(out_dir: str | Path = "ped_jax_demo", quick: bool = False, print_fn=prin
     dpi = 50 if quick else 110
     print_fn(f"ped_jax demo: {paper.TITLE}")
     tr = runs.truth(seed=0)
+    # timed on the constant-coefficient form, the linear system of the paper's Eqs. 1-6
+    timed = (tr.small_perturbation, tr.maneuver, tr.start)
+    compiling = Ahead({**runs.ahead_jobs(tr, paper.ITERATIONS), "cpu": lambda: cpu.timing_problem(*timed)})
     figures.inputs(out / FIGURES[0], np.asarray(tr.record.t), tr.record.clean.as_dict(), dpi)
     figures.motion(out / FIGURES[1], np.asarray(tr.record.t), tr.record.noisy.as_dict(),
                    tr.record.clean.as_dict(), dpi)
     lap("truth_and_figs_1_2")
-    est = runs.estimations(tr, paper.ITERATIONS, progress=print_fn)
+    est = runs.estimations(tr, paper.ITERATIONS, progress=print_fn, ready=compiling.wait)
     lap("estimations")
     summaries = {"runs": {k: runs.summary(r, tr.reference) for k, r in est.items()}}
+    compiling.wait("simulation")
     sims, summaries["simulations"] = runs.simulations(tr, est["decoupled"].result.params)
     _figures_of_runs(out, tr, sims, summaries, dpi)
     lap("simulations_and_figs_3_8")
     print_fn("estimating again without noise, to see the model error alone ...")
+    compiling.wait("small_perturbation")
     noise_free = runs.noise_free(tr, paper.ITERATIONS)
     lap("noise_free")
     print_fn("timing the decoupled and the coupled Jacobians ...")
-    # timed on the constant-coefficient form, the linear system of the paper's Eqs. 1-6
     rounds = (3, 5) if quick else (7, 20)
-    cpu_times = cpu.decoupling_cpu(tr.small_perturbation, tr.maneuver, tr.start, *rounds)
+    problem = compiling.wait("cpu")
+    compiling.wait()  # nothing else runs while the CPU is timed
+    cpu_times = cpu.decoupling_cpu(*timed, *rounds, problem=problem)
     lap("cpu")
     rep = {
         "paper": {"title": paper.TITLE, "start_offset_pct": paper.START_OFFSETS_PCT,
@@ -109,4 +117,4 @@ def run(out_dir: str | Path = "ped_jax_demo", quick: bool = False, print_fn=prin
     return rep
 
 
-__all__ = ["FILES", "FIGURES", "run", "cpu", "figures", "paper", "report", "runs"]
+__all__ = ["FILES", "FIGURES", "run", "ahead", "cpu", "figures", "paper", "report", "runs"]

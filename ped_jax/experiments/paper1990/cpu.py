@@ -34,14 +34,9 @@ def _timed(fn, args, n: int) -> float:
     return (time.perf_counter() - t0) / n
 
 
-def decoupling_cpu(model, maneuver, start, repeats: int = 7, batch: int = 20) -> dict:
-    """Seconds per residual and per Jacobian, completely coupled and completely decoupled.
-
-    Returns ``per_call_ms[part][coupling]``, ``compile_s[part]`` and the ratios decoupled /
-    coupled: ``jacobian_dense``, ``jacobian_structured``, ``iteration_dense`` and
-    ``iteration_structured`` (residual + Jacobian), and ``iteration_structured_vs_dense``
-    (decoupled structured against coupled dense: the best of each).
-    """
+def timing_problem(model, maneuver, start) -> dict:
+    """The residual and the two Jacobians, each jitted and compiled (the first call, timed), with
+    their arguments per coupling: what :func:`decoupling_cpu` times."""
     prep = prepare_problem(model, maneuver, start=start)
     f = functions(prep)
     ny = len(model.outputs)
@@ -57,6 +52,22 @@ def decoupling_cpu(model, maneuver, start, repeats: int = 7, batch: int = 20) ->
         compile_s[k] = _timed(fn, args["coupled"], 1)  # compiles: the coupling is data
         for c in COUPLINGS:
             _timed(fn, args[c], 2)
+    return {"model": model.name, "free_parameters": int(prep.z0.shape[0]), "samples": int(maneuver.n_samples),
+            "functions": fns, "arguments": args, "compile_s": compile_s}
+
+
+def decoupling_cpu(model, maneuver, start, repeats: int = 7, batch: int = 20, problem: dict | None = None) -> dict:
+    """Seconds per residual and per Jacobian, completely coupled and completely decoupled.
+
+    Returns ``per_call_ms[part][coupling]``, ``compile_s[part]`` and the ratios decoupled /
+    coupled: ``jacobian_dense``, ``jacobian_structured``, ``iteration_dense`` and
+    ``iteration_structured`` (residual + Jacobian), and ``iteration_structured_vs_dense``
+    (decoupled structured against coupled dense: the best of each).  ``problem``: the
+    :func:`timing_problem` of the same model, maneuver and start, if made already (its compile
+    times are then those it measured).
+    """
+    problem = problem or timing_problem(model, maneuver, start)
+    fns, args = problem["functions"], problem["arguments"]
     times = {(k, c): [] for k in PARTS for c in COUPLINGS}
     for _ in range(repeats):
         for (k, c), ts in times.items():
@@ -76,10 +87,10 @@ def decoupling_cpu(model, maneuver, start, repeats: int = 7, batch: int = 20) ->
         "iteration_structured_vs_dense": (per_iteration("jacobian_structured", "decoupled")
                                           / per_iteration("jacobian_dense", "coupled")),
     }
-    return {"model": model.name, "free_parameters": int(prep.z0.shape[0]),
-            "samples": int(maneuver.n_samples), "per_call_ms": ms, "compile_s": compile_s,
+    return {"model": problem["model"], "free_parameters": problem["free_parameters"],
+            "samples": problem["samples"], "per_call_ms": ms, "compile_s": problem["compile_s"],
             "ratios": ratios, "repeats": repeats, "batch": batch,
             "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()]}
 
 
-__all__ = ["COUPLINGS", "PARTS", "decoupling_cpu"]
+__all__ = ["COUPLINGS", "PARTS", "decoupling_cpu", "timing_problem"]

@@ -94,13 +94,29 @@ def _plan(tr: Truth, iterations: int):
     ]
 
 
-def estimations(tr: Truth, iterations: int = paper.ITERATIONS, progress=None) -> dict[str, Run]:
+def ahead_jobs(tr: Truth, iterations: int = paper.ITERATIONS) -> dict:
+    """The calls that compile the programs of the structures after the first (the linear model's
+    estimation): the nonlinear model's and the small-perturbation model's estimations as
+    :func:`estimations` and :func:`noise_free` make them, and the linear model's simulation."""
+    nl = next(p for p in _plan(tr, iterations) if p[0] == "nonlinear_kinematics")
+    clean = ac.maneuver_from_record(tr.record, tr.small_perturbation, noisy=False, name="3211 (no noise)")
+    sched = [("decoupled", iterations)]
+    return {"nonlinear": lambda: pj.estimate(nl[1], nl[2], start=tr.start, schedule=nl[3]),
+            "simulation": lambda: pj.simulate(tr.linear, tr.maneuver, params=tr.reference, coupling="coupled"),
+            "small_perturbation": lambda: pj.estimate(tr.small_perturbation, clean, start=tr.start, schedule=sched)}
+
+
+def estimations(tr: Truth, iterations: int = paper.ITERATIONS, progress=None, ready=None) -> dict[str, Run]:
     """Every run of :data:`RUNS`. The paper's practice is the main one: completely decoupled
     until converged, then switched to the completely coupled equations; when that switch
     diverges, the estimates are the decoupled stage's, which is the ``decoupled`` run (Table 1).
+    ``ready`` (if given) is called with "nonlinear" before the nonlinear model's runs
+    (:class:`.ahead.Ahead` compiles its program meanwhile).
     """
     runs = {}
     for key, model, man, sched, text in _plan(tr, iterations):
+        if ready is not None and model is tr.nonlinear:
+            ready("nonlinear")
         if progress:
             progress(f"estimating: {text} ...")
         t0 = time.perf_counter()
@@ -213,5 +229,5 @@ def kinematics_difference(runs: dict) -> dict:
             "in_cr_std": {n: abs(diff[n]) / lin["cr_std_pct"][n] for n in ac.ESTIMATED}}
 
 
-__all__ = ["RUNS", "Truth", "Run", "truth", "estimations", "iterations_to_final", "summary",
+__all__ = ["RUNS", "Truth", "Run", "truth", "ahead_jobs", "estimations", "iterations_to_final", "summary",
            "simulation", "simulations", "noise_free", "kinematics_difference"]
