@@ -4,25 +4,27 @@ BIN := $(VENV)/bin
 
 .PHONY: venv demo test docs clean
 
-# The package and what it needs at run time: all `make demo` installs.  uv (from PyPI, into the
-# venv) installs the same versions as pip in a third of the time: 8.7 s against 27 s on a fresh
-# 2-core machine with empty caches (2026-12-18), of which pip spent 11 s writing bytecode for
-# 735 MB of packages (the demo's imports compile what they use, 2.3 s).  Without uv, pip.
-$(BIN)/python:
-	$(PY) -m venv $(VENV)
-	$(BIN)/pip install -q uv && $(BIN)/uv pip install --python $(BIN)/python -e . \
-		|| $(BIN)/pip install -e .
+# The package and what it needs at run time: all `make demo` installs.  uv (from PyPI, by the
+# system's pip into the venv) installs the same versions as pip in a fifth of the time: 5.0 s for
+# venv, uv and packages against 27 s with pip, on a fresh 2-core machine with empty caches
+# (2026-12-18); pip spent 11 s of them writing bytecode for 735 MB of packages, which the demo's
+# imports compile as they need (2.3 s).  Without uv, pip does it.
+$(VENV)/.runtime:
+	$(PY) -m venv --without-pip $(VENV)
+	$(PY) -m pip --python $(BIN)/python install -q uv && $(BIN)/uv pip install --python $(BIN)/python -e . pip \
+		|| { $(BIN)/python -m ensurepip -q && $(BIN)/python -m pip install -e .; }
+	touch $@
 
 # The test (and docs) extras, installed once more when pyproject.toml changes; then bytecode for
 # everything (7.5 s), since the tests start many Python processes.
-$(VENV)/.test-extras: $(BIN)/python pyproject.toml
-	$(BIN)/uv pip install --python $(BIN)/python -e ".[test]" || $(BIN)/pip install -e ".[test]"
+$(VENV)/.test-extras: $(VENV)/.runtime pyproject.toml
+	$(BIN)/uv pip install --python $(BIN)/python -e ".[test]" || $(BIN)/python -m pip install -e ".[test]"
 	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib >/dev/null
 	touch $@
 
 venv: $(VENV)/.test-extras
 
-demo: $(BIN)/python
+demo: $(VENV)/.runtime
 	$(BIN)/python -m ped_jax demo
 
 test: $(VENV)/.test-extras
@@ -30,7 +32,7 @@ test: $(VENV)/.test-extras
 
 # The documentation site (mkdocs.yml, docs/) into site/, strict: a warning or a broken
 # reference fails.  A .venv made before the docs extra existed gets it first.
-docs: $(BIN)/python
+docs: $(VENV)/.runtime
 	$(BIN)/python -c "import mkdocs, material, mkdocstrings_handlers.python" 2>/dev/null || $(BIN)/pip install -e ".[docs]"
 	NO_MKDOCS_2_WARNING=1 $(BIN)/python -m mkdocs build --strict --site-dir site
 
