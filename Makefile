@@ -15,11 +15,9 @@ $(VENV)/.runtime:
 		|| { $(BIN)/python -m ensurepip -q && $(BIN)/python -m pip install -e .; }
 	touch $@
 
-# The test (and docs) extras, installed once more when pyproject.toml changes; then bytecode for
-# everything (7.5 s), since the tests start many Python processes.
+# The test (and docs) extras, installed once more when pyproject.toml changes.
 $(VENV)/.test-extras: $(VENV)/.runtime pyproject.toml
 	$(BIN)/uv pip install --python $(BIN)/python -e ".[test]" || $(BIN)/python -m pip install -e ".[test]"
-	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib >/dev/null
 	touch $@
 
 venv: $(VENV)/.test-extras
@@ -27,8 +25,11 @@ venv: $(VENV)/.test-extras
 demo: $(VENV)/.runtime
 	$(BIN)/python -m ped_jax demo
 
+# The tests start many Python processes: each module's bytecode is written by the first that
+# imports it, even where the environment says PYTHONDONTWRITEBYTECODE (compiling all of the
+# venv beforehand took 7.5 s).
 test: $(VENV)/.test-extras
-	$(BIN)/python -m pytest -q -n auto
+	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest -q -n auto
 
 # The documentation site (mkdocs.yml, docs/) into site/, strict: a warning or a broken
 # reference fails.  A .venv made before the docs extra existed gets it first.
