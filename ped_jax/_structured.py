@@ -177,40 +177,53 @@ def _output_jacobian(problem, theta, fixed, d, X, S):
     return jnp.where(jnp.isfinite(Yraw)[:, :, None], dY, 0.0)
 
 
-def _maneuver(problem, KO, theta, fixed, d, plain=None):
-    """Output errors, divergence and de/dθ of one maneuver.
-
-    The simulation runs once; the sensitivities take one of two branches: complete
-    decoupling (KO = I: compressed columns, A diagonal) or any other KO.
-    """
+def _simulation(problem, KO, theta, fixed, d, plain):
     p = param_dict(problem, theta, fixed)
-    X, Yhat, div = simulate_data(problem.model, KO, problem.method, d, p, theta=theta, plain=plain,
-                                 diagnose=False)  # named afterwards, as for the dense Jacobian
+    return simulate_data(problem.model, KO, problem.method, d, p, theta=theta, plain=plain,
+                         diagnose=False)  # named afterwards, as for the dense Jacobian
+
+
+def _decoupled(problem, KO, theta, fixed, d, X, div):
+    """State sensitivities under complete decoupling (KO = I): compressed columns, A diagonal."""
     n = theta.shape[0]
     colours, nc = problem.sparsity.colouring()
     seeds = np.zeros((n, max(nc, 1)))
     seeds[np.flatnonzero(colours >= 0), colours[colours >= 0]] = 1.0
     rows = jnp.asarray(np.asarray(problem.sparsity.rows, bool).reshape(-1, n))
+    Sc = _sensitivities(problem, KO, theta, fixed, d, X, div, jnp.asarray(seeds), diagonal=True)
+    # Decompress: state i's sensitivity to θ_k is its colour's, where θ_k is in equation i.
+    return jnp.where(rows[None], Sc[:, :, np.maximum(colours, 0)], 0.0)
 
-    def decoupled():
-        Sc = _sensitivities(problem, KO, theta, fixed, d, X, div, jnp.asarray(seeds), diagonal=True)
-        # Decompress: state i's sensitivity to θ_k is its colour's, where θ_k is in equation i.
-        return jnp.where(rows[None], Sc[:, :, np.maximum(colours, 0)], 0.0)
 
-    def general():
-        return _sensitivities(problem, KO, theta, fixed, d, X, div, jnp.eye(n), diagonal=False)
-
-    if KO is None or plain is not None:  # coupled only; or a batch's lanes, where a cond on
-        S = general()                    # each lane's KO would run both branches
-    else:
-        S = jax.lax.cond(jnp.all(KO == jnp.eye(KO.shape[0])), decoupled, general)
-    dY = _output_jacobian(problem, theta, fixed, d, X, S)
-    return d.Z - Yhat, div, -dY
+def _general(problem, KO, theta, fixed, d, X, div):
+    """State sensitivities under any other KO."""
+    return _sensitivities(problem, KO, theta, fixed, d, X, div, jnp.eye(theta.shape[0]), diagonal=False)
 
 
 def structured_errors_and_jacobian(problem: Problem, KO, theta, fixed, data, plain=None):
-    """Output errors, divergences and de/dθ per maneuver, by the forward sensitivity equations."""
+    """Output errors, divergences and de/dθ per maneuver, by the forward sensitivity equations.
+
+    The simulation runs once; the sensitivities take one of two branches, complete decoupling
+    or any other KO.  The branch is chosen outside the vmap over same-length maneuvers
+    (:func:`ped_jax._problem.per_maneuver`): a cond inside it would be traced and then batched,
+    both branches, at twice the tracing time.
+    """
     if problem.sparsity is None:
         raise ValueError("jacobian: 'structured' needs the problem's sparsity (set up by estimate)")
     KO = KO if problem.decoupling else None
-    return per_maneuver(lambda d: _maneuver(problem, KO, theta, fixed, d, plain), data)
+    Xs, Yhats, divs = per_maneuver(lambda d: _simulation(problem, KO, theta, fixed, d, plain), data)
+    runs = list(zip(data, Xs, divs))
+
+    def sensitivities(branch):
+        return per_maneuver(lambda r: (branch(problem, KO, theta, fixed, *r),), runs)[0]
+
+    if KO is None or plain is not None:  # coupled only; or a batch's lanes, where a cond on
+        Ss = sensitivities(_general)     # each lane's KO would run both branches
+    else:
+        Ss = jax.lax.cond(jnp.all(KO == jnp.eye(KO.shape[0])), lambda: sensitivities(_decoupled),
+                          lambda: sensitivities(_general))
+    dYs = per_maneuver(lambda r: (_output_jacobian(problem, theta, fixed, r[0], r[1], r[2]),),
+                       list(zip(data, Xs, Ss)))[0]
+    return [d.Z - Y for d, Y in zip(data, Yhats)], divs, [-dY for dY in dYs]
+
+
