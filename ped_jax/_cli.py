@@ -63,6 +63,7 @@ estimation (nothing written).
 from __future__ import annotations
 
 import importlib
+import importlib.machinery
 import importlib.util
 import inspect
 import logging
@@ -148,6 +149,15 @@ def _path(key: str, text: str, base: Path) -> Path:
 
 
 # -- the model ------------------------------------------------------------------------------
+class _FreshSource(importlib.machinery.SourceFileLoader):
+    """A model file's loader that compiles its source every time, never its cached bytecode:
+    that is valid by the file's modification time (1 s resolution) and size, so a file edited
+    within the second to the same size (a coefficient 1.0 -> 0.9) ran its old code."""
+
+    def get_code(self, fullname):
+        return self.source_to_code(self.get_data(self.path), self.path)
+
+
 def _load_function(key: str, spec: str, base: Path):
     if ":" not in spec:
         raise ConfigError(f"{key}: expected 'module:function' or 'file.py:function', got {spec!r}")
@@ -167,7 +177,7 @@ def _load_function(key: str, spec: str, base: Path):
         if not path.is_file():
             raise ConfigError(f"{key}: model file {str(path)!r} not found")
         name = f"ped_jax_config_model_{abs(hash(str(path.resolve())))}"
-        spec_ = importlib.util.spec_from_file_location(name, path)
+        spec_ = importlib.util.spec_from_file_location(name, path, loader=_FreshSource(name, str(path)))
         module = importlib.util.module_from_spec(spec_)
         sys.modules[name] = module
         try:

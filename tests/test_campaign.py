@@ -303,10 +303,17 @@ def test_an_edited_model_function_is_a_different_configuration(tmp_path):
     assert [(r.status, r.failed) for r in res.rows] == [("error", True)] and "not found" in res.rows[0].message
     assert (tmp_path / "out" / "campaign_record.png").is_file()
     cfg["campaign"]["plots"] = False  # not in the configuration's fingerprint
-    pj.run_campaign(cfg, tmp_path / "out", base=tmp_path)  # the same configuration: accepted
-    (tmp_path / "plane.py").write_text(PLANE.replace("ONE", "0.9"))
-    with pytest.raises(ValueError, match=r"different configuration \(the model as built differs\)"):
-        pj.run_campaign(cfg, tmp_path / "out", base=tmp_path)
+    writes, sys.dont_write_bytecode = sys.dont_write_bytecode, False  # as Python's default is
+    try:
+        pj.run_campaign(cfg, tmp_path / "out", base=tmp_path)  # the same configuration: accepted
+        # edited within the second, to the same size: the bytecode cached above looks current
+        plane, stat = tmp_path / "plane.py", (tmp_path / "plane.py").stat()
+        plane.write_text(PLANE.replace("ONE", "0.9"))
+        os.utime(plane, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+        with pytest.raises(ValueError, match=r"different configuration \(the model as built differs\)"):
+            pj.run_campaign(cfg, tmp_path / "out", base=tmp_path)
+    finally:
+        sys.dont_write_bytecode = writes
 
 
 # -- a record replaced after its result was written ---------------------------------------------------
@@ -403,7 +410,7 @@ def test_a_second_ctrl_c_exits_cleanly_with_the_results_kept(campaign, tmp_path)
         if line.startswith("campaign [") and "0/1" in line:  # the bar's first line: estimating starts
             break
     proc.send_signal(signal.SIGINT)
-    err = H.second_ctrl_c(proc, flag, err)
+    printed, err = H.second_ctrl_c(proc, flag, err)
     assert "exit handlers running" in err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     if proc.returncode == 130:
