@@ -143,10 +143,11 @@ def stable_model_slow_exit() -> pj.LinearModel:
         F=[["Za", 1.0], ["Ma", "Mq"]], G=[["Zde"], ["Mde"]], name="stable short period")
 
 
-def second_ctrl_c(proc, flag, err: list[str]) -> str:
+def second_ctrl_c(proc, flag, err: list[str]) -> tuple[str, str]:
     """For a ``python -m ped_jax`` process on :func:`stable_model_slow_exit`, interrupted once:
     reads its stderr until the exit handler runs, sends the second Ctrl-C there, lets the handler
-    finish (``flag``) and returns all of stderr (``err``: the lines read before)."""
+    finish (``flag``) and returns the rest of its stdout and all of its stderr (``err``: the
+    stderr lines read before)."""
     import signal
 
     for line in proc.stderr:  # the command has returned; the interpreter is exiting
@@ -155,5 +156,5 @@ def second_ctrl_c(proc, flag, err: list[str]) -> str:
             break
     proc.send_signal(signal.SIGINT)
     flag.touch()
-    _, rest = proc.communicate(timeout=120)
-    return "".join(err) + rest
+    printed, rest = proc.communicate(timeout=120)
+    return printed, "".join(err) + rest

@@ -328,7 +328,7 @@ def test_sigint_during_estimation_leaves_no_partial_result(data_dir, tmp_path):
         if re.match(r"model .*: \d+ parameters", line):
             break
     proc.send_signal(signal.SIGINT)
-    err = H.second_ctrl_c(proc, flag, [])
+    _, err = H.second_ctrl_c(proc, flag, [])
     assert "exit handlers running" in err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     if (out / "result.json").exists():  # the signal came too late: then the files are complete
