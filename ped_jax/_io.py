@@ -433,6 +433,15 @@ def load_npz(
                   name, initial_state, scale, time_tolerance)
 
 
+def _missing(err: OSError, source: str) -> Exception | None:
+    """The error to raise for a data file that is not there or is a folder (None: another)."""
+    if isinstance(err, FileNotFoundError):
+        return FileNotFoundError(f"{source}: not found")
+    if isinstance(err, IsADirectoryError):
+        return ValueError(f"{source}: is a directory, not a data file")
+    return None
+
+
 _ZIP_SIGNATURES = (b"PK\x03\x04", b"PK\x05\x06")  # what np.load opens as an .npz archive
 _NPY_MAGIC = b"\x93NUMPY"
 
@@ -442,12 +451,8 @@ def _open_npz(path, source: str):
     try:
         with open(os.fspath(path), "rb") as f:
             head = f.read(4096)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{source}: not found") from None
-    except IsADirectoryError:
-        raise ValueError(f"{source}: is a directory, not a data file") from None
     except OSError as err:
-        raise ValueError(f"{source}: cannot be read ({err.strerror or err})") from None
+        raise _missing(err, source) or ValueError(f"{source}: cannot be read ({err.strerror or err})") from None
     if not head.startswith(_ZIP_SIGNATURES):
         raise ValueError(f"{source}: {_not_npz(head)}")
     try:
@@ -565,10 +570,8 @@ def _read_lines(path, source: str) -> list[str]:
     try:
         with open(os.fspath(path), encoding="utf-8-sig", newline="") as f:
             return f.read().splitlines()
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{source}: not found") from None
-    except IsADirectoryError:
-        raise ValueError(f"{source}: is a directory, not a data file") from None
+    except (FileNotFoundError, IsADirectoryError) as err:
+        raise _missing(err, source) from None
     except UnicodeDecodeError as err:
         raise ValueError(f"{source}: not a text file ({err})") from None
 

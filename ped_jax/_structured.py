@@ -222,8 +222,7 @@ def structured_errors_and_jacobian(problem: Problem, KO, theta, fixed, data, pla
     else:
         Ss = jax.lax.cond(jnp.all(KO == jnp.eye(KO.shape[0])), lambda: sensitivities(_decoupled),
                           lambda: sensitivities(_general))
-    dYs = per_maneuver(lambda r: (_output_jacobian(problem, theta, fixed, r[0], r[1], r[2]),),
-                       list(zip(data, Xs, Ss)))[0]
+    dYs = per_maneuver(lambda r: (_output_jacobian(problem, theta, fixed, *r),), list(zip(data, Xs, Ss)))[0]
     return [d.Z - Y for d, Y in zip(data, Yhats)], divs, [-dY for dY in dYs]
 
 

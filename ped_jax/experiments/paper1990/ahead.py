@@ -1,9 +1,10 @@
-"""The demo's later estimation programs, compiled in a second thread while the first run.
+"""The demo's later estimation programs, compiled in a second thread while the first runs.
 
 The demo estimates with three models (the linear and the nonlinear kinematic models and the
-small-perturbation model), simulates the linear one and times the Jacobians of the last, compiling
-a program for each and running most of them for milliseconds.  XLA's compile releases the GIL, so one thread compiles the later
-structures while the main thread traces, compiles and runs the first.  The thread makes the very
+small-perturbation model), simulates the linear one and times the Jacobians of the last,
+compiling a program for each and running most of them for milliseconds.  XLA's compile
+releases the GIL, so one thread compiles the later structures while the main thread traces,
+compiles and runs the first.  The thread makes the very
 calls the main thread makes later, with its log records dropped; the main thread waits for it
 before its first call of those structures, so that no program compiles twice, and the CPU
 timing (wall clock) runs after it has finished.

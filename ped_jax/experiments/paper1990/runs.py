@@ -97,13 +97,15 @@ def _plan(tr: Truth, iterations: int):
 def ahead_jobs(tr: Truth, iterations: int = paper.ITERATIONS) -> dict:
     """The calls that compile the programs of the structures after the first (the linear model's
     estimation): the nonlinear model's and the small-perturbation model's estimations as
-    :func:`estimations` and :func:`noise_free` make them, and the linear model's simulation."""
-    nl = next(p for p in _plan(tr, iterations) if p[0] == "nonlinear_kinematics")
-    clean = ac.maneuver_from_record(tr.record, tr.small_perturbation, noisy=False, name="3211 (no noise)")
-    sched = [("decoupled", iterations)]
-    return {"nonlinear": lambda: pj.estimate(nl[1], nl[2], start=tr.start, schedule=nl[3]),
+    :func:`estimations` and :func:`noise_free` make them, and the linear model's simulation.
+    Each builds its data when it runs (in :class:`.ahead.Ahead`'s thread)."""
+    def nonlinear():
+        _, model, man, sched, _ = next(p for p in _plan(tr, iterations) if p[0] == "nonlinear_kinematics")
+        return pj.estimate(model, man, start=tr.start, schedule=sched)
+
+    return {"nonlinear": nonlinear,
             "simulation": lambda: pj.simulate(tr.linear, tr.maneuver, params=tr.reference, coupling="coupled"),
-            "small_perturbation": lambda: pj.estimate(tr.small_perturbation, clean, start=tr.start, schedule=sched)}
+            "small_perturbation": lambda: _noise_free_estimate(tr, tr.small_perturbation, iterations)}
 
 
 def estimations(tr: Truth, iterations: int = paper.ITERATIONS, progress=None, ready=None) -> dict[str, Run]:
@@ -215,10 +217,13 @@ def noise_free(tr: Truth, iterations: int = paper.ITERATIONS) -> dict:
     models = (("linear", tr.linear), ("nonlinear", tr.nonlinear),
               ("small_perturbation", tr.small_perturbation))
     for key, model in models:
-        clean = ac.maneuver_from_record(tr.record, model, noisy=False, name="3211 (no noise)")
-        r = pj.estimate(model, clean, start=tr.start, schedule=[("decoupled", iterations)])
-        out[key] = paper.offsets_pct(r.params, tr.reference, ac.ESTIMATED)
+        out[key] = paper.offsets_pct(_noise_free_estimate(tr, model, iterations).params, tr.reference, ac.ESTIMATED)
     return out
+
+
+def _noise_free_estimate(tr: Truth, model, iterations: int) -> pj.EstimationResult:
+    clean = ac.maneuver_from_record(tr.record, model, noisy=False, name="3211 (no noise)")
+    return pj.estimate(model, clean, start=tr.start, schedule=[("decoupled", iterations)])
 
 
 def kinematics_difference(runs: dict) -> dict:
