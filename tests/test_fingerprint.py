@@ -4,7 +4,6 @@ import copy
 import dataclasses
 import functools
 import threading
-import time
 import types
 
 import equinox as eqx
@@ -410,19 +409,21 @@ def test_hfb320_rebuilt_is_equal():
     assert fp(m1).pins == ()
 
 
-def test_hfb320_fingerprint_is_fast():
+def test_hfb320_fingerprint_reads_each_code_object_once(monkeypatch):
+    """A model is fingerprinted on every estimate: its code objects are disassembled the first time
+    only (what kept it under 10 ms a call; counted here, not timed)."""
+    import dis
+
     m = hfb320.model()
-    fingerprint(m)
-    n = 20
-    t0 = time.perf_counter()
-    for _ in range(n):
-        fingerprint(m.state_fn)
-    per_call = (time.perf_counter() - t0) / n
-    t0 = time.perf_counter()
-    for _ in range(n):
-        fingerprint(m)
-    per_model = (time.perf_counter() - t0) / n
-    assert per_call < 0.010 and per_model < 0.010, (per_call, per_model)
+    first = (fingerprint(m.state_fn), fingerprint(m))
+    reads = []
+    real = dis.get_instructions
+    monkeypatch.setattr(dis, "get_instructions", lambda *a, **k: reads.append(a[0]) or real(*a, **k))
+    for _ in range(20):
+        assert (fingerprint(m.state_fn), fingerprint(m)) == first
+    assert reads == []
+    assert fingerprint(hfb320.model()) == first[1]  # a rebuilt model: the same code objects
+    assert reads == []
 
 
 _PROCESS_FINGERPRINT = """
