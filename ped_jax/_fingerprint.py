@@ -52,7 +52,10 @@ Libraries (the standard library, jax, numpy, equinox, ...; :data:`LIBRARY_ROOTS`
 are trusted not to change within a process: their functions, classes and
 objects that can be found again by ``module.qualname`` are recorded by that name.
 So is this module's own code (a hook calling :func:`fingerprint` would otherwise
-walk its caches).
+walk its caches), and so are ped_jax's classes (``Model``, ``Parameter``...): their
+methods are the engine's code, which no fingerprint walks.  Functions are walked
+wherever they live, the built-in models' equations included; a user's subclass of
+``Model`` is walked as any class.
 
 Hook: an object whose type defines ``__ped_jax_fingerprint__(self)`` is recorded
 as its type plus the walk of what the hook returns, instead of its attributes.
@@ -106,6 +109,11 @@ LIBRARY_ROOTS = frozenset(sys.stdlib_module_names) - {"__main__"} | {
     "diffrax", "optax", "scipy", "jaxtyping", "ml_dtypes", "opt_einsum",
     "typing_extensions", "matplotlib", "pandas",
 }
+
+# ped_jax's own classes (Model, LinearModel, Parameter...) are library classes: their methods
+# are the engine's code, fixed within a process like the rest of the engine, which no
+# fingerprint walks.  ped_jax's functions (the built-in models' equations) are still walked.
+_CLASS_ROOTS = LIBRARY_ROOTS | {"ped_jax"}
 
 _MAX_DEPTH = 100  # nested composite objects; deeper ones fall back to their id
 
@@ -204,7 +212,7 @@ def _node(tag: str, parts) -> bytes:
     return _item(b"#", h.digest())
 
 
-def _library_name(obj):
+def _library_name(obj, roots=LIBRARY_ROOTS):
     """(module, qualname) if ``obj`` is a library object found again by that name."""
     try:
         mod = getattr(obj, "__module__", None)
@@ -213,7 +221,7 @@ def _library_name(obj):
             qn = getattr(obj, "__name__", None)
         if not (isinstance(mod, str) and isinstance(qn, str)) or "<" in qn:
             return None
-        if mod.partition(".")[0] not in LIBRARY_ROOTS and mod != __name__:
+        if mod.partition(".")[0] not in roots and mod != __name__:
             return None
         o = sys.modules.get(mod)
         for part in qn.split("."):
@@ -483,7 +491,7 @@ class _Context:
         return _node("module", parts)
 
     def type_(self, cls: type) -> bytes:
-        lib = _library_name(cls)
+        lib = _library_name(cls, _CLASS_ROOTS)
         if lib is not None:
             return _item(b"L", ("%s:%s" % lib).encode())
         parts = [_atom(cls.__module__), _atom(cls.__qualname__),

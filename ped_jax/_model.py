@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
+import threading
 from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from typing import Any
 
@@ -212,6 +213,13 @@ class Model(eqx.Module):
 
     def _check_shapes(self) -> None:
         nx, nu, ny = len(self.states), len(self.inputs), len(self.outputs)
+        # A model rebuilt with the same equations and names passed this check before: its two
+        # traces (1.5 ms, a third of a rebuilt model's set-up) are skipped.  Keyed by the
+        # functions' fingerprint, never the user's key: the key does not vouch for the shapes.
+        seen = (fingerprint((self.state_fn, self.output_fn)), self.states, self.inputs, self.outputs,
+                tuple(self.parameters))
+        if seen in _SHAPES_CHECKED:
+            return
         x = jax.ShapeDtypeStruct((nx,), jnp.float64)
         u = jax.ShapeDtypeStruct((nu,), jnp.float64)
         p = {k: jax.ShapeDtypeStruct((), jnp.float64) for k in self.parameters}
@@ -228,6 +236,17 @@ class Model(eqx.Module):
                 )
             if jnp.issubdtype(out.dtype, jnp.complexfloating):
                 raise TypeError(f"{field}: returns complex values ({out.dtype}); the model must be real")
+        with _SHAPES_LOCK:  # the demo builds models in two threads
+            _SHAPES_CHECKED[seen] = None
+            while len(_SHAPES_CHECKED) > _SHAPES_CHECKED_MAX:
+                del _SHAPES_CHECKED[next(iter(_SHAPES_CHECKED))]
+
+
+# Structures whose shapes passed Model._check_shapes, oldest first (bounded: a fingerprint
+# that fell back to identity keeps its objects alive).
+_SHAPES_CHECKED: dict = {}
+_SHAPES_CHECKED_MAX = 256
+_SHAPES_LOCK = threading.Lock()
 
 
 class _ModelFunctionError(ValueError):

@@ -82,6 +82,30 @@ def test_wrong_shapes_from_model_functions():
         pj.LinearModel(("a",), ("u",), ("a",), {"k": 1.0}, F=[["kk"]])
 
 
+def _fn_of(shape):
+    return lambda x, u, p: jnp.zeros(shape)
+
+
+def test_wrong_shapes_are_found_in_every_rebuild(monkeypatch):
+    """A rebuilt model skips the shape traces of a structure checked before, never a failed one."""
+    import jax
+
+    traces = []
+    real = jax.eval_shape
+    monkeypatch.setattr(jax, "eval_shape", lambda *a, **k: traces.append(1) or real(*a, **k))
+    for n in range(2):
+        with pytest.raises(ValueError, match=r"state_fn: returns shape \(3,\), expected \(2,\)"):
+            pj.Model(("a", "b"), ("u",), ("a",), _fn_of(3), lambda x, u, p: x[:1], {"k": 1.0})
+        assert len(traces) == n + 1
+    good = lambda: pj.Model(("a", "b"), ("u",), ("a",), _fn_of(2), lambda x, u, p: x[:1], {"k": 1.0})  # noqa: E731
+    good(), good()
+    assert len(traces) == 4  # two traces for the first good model, none for its rebuild
+    with pytest.raises(ValueError, match=r"state_fn: returns shape \(3,\)"):  # the user's key vouches for nothing
+        pj.Model(("a", "b"), ("u",), ("a",), _fn_of(3), lambda x, u, p: x[:1], {"k": 1.0}, key="same")
+    with pytest.raises(ValueError, match=r"output_fn: returns shape \(2,\), expected \(1,\)"):  # same names, other code
+        pj.Model(("a", "b"), ("u",), ("a",), _fn_of(2), lambda x, u, p: x, {"k": 1.0})
+
+
 def test_invalid_ko_and_schedule():
     model, man = H.stable_model(), H.stable_maneuver()
     with pytest.raises(ValueError, match=r"rule \(2c\)"):

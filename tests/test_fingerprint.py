@@ -426,6 +426,34 @@ def test_hfb320_fingerprint_reads_each_code_object_once(monkeypatch):
     assert reads == []
 
 
+def test_ped_jax_classes_are_recorded_by_name(monkeypatch):
+    """Model's own methods are the engine's code, like jax's: a model's walk enters its equations,
+    never Model's methods (their walk was 90 % of a rebuilt model's fingerprint)."""
+    from ped_jax import _fingerprint as F
+
+    walked = []
+    real = F._Context.function
+    monkeypatch.setattr(F._Context, "function", lambda self, fn: walked.append(fn.__qualname__) or real(self, fn))
+    fingerprint(hfb320.model())
+    assert "state_fn" in walked and "output_fn" in walked
+    assert not [q for q in walked if q.startswith(("Model.", "Parameter."))], walked
+
+
+def _subclass(result):
+    class UserModel(Model):
+        def gain(self):
+            return result
+    return UserModel
+
+
+def test_a_user_subclass_of_model_is_walked():
+    m = hfb320.model()
+    args = (m.states, m.inputs, m.outputs, m.state_fn, m.output_fn, m.parameters)
+    a, b, c = _subclass(1.0)(*args), _subclass(1.0)(*args), _subclass(2.0)(*args)
+    assert fp(a) == fp(b)
+    assert fp(a) != fp(c) and fp(a) != fp(m)
+
+
 _PROCESS_FINGERPRINT = """
 import sys
 sys.path.insert(0, sys.argv[1])
