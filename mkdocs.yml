@@ -73,6 +73,16 @@ nav:
       - Several maneuvers: how-to/several-maneuvers.md
       - Biases and initial states: how-to/biases-initial-states.md
       - Read a result: how-to/reading-a-result.md
+  - Guides:
+      - Real flight data: guides/real-flight-data.md
+      - Uncertainty on real data: guides/uncertainty.md
+      - Start values by equation error: guides/equation-error.md
+      - Input design and modes: guides/input-design-and-modes.md
+      - Filter error method: guides/filter-error-method.md
+      - Batches, devices and campaigns: guides/batches-and-campaigns.md
+      - The paper's experiment: guides/paper-experiment.md
+      - Performance and compiled programs: guides/performance.md
+      - Limits and notes: guides/limits.md
   - Units: units.md
   - API reference:
       - Estimation: api/estimation.md

@@ -32,8 +32,9 @@ def _fighter_with_output_gain():
 
 @functools.cache
 def _xla_options() -> dict:
-    """The XLA options ped_jax compiles its own programs with (README, "Compiled programs"), where
-    this XLA knows them: the test's programs hold the engine's functions, and compile faster so."""
+    """The XLA options ped_jax compiles its own programs with (docs/guides/performance.md, "Compiled
+    programs"), where this XLA knows them: the test's programs hold the engine's functions, and compile
+    faster so."""
     options = {"xla_cpu_use_fusion_emitters": False}
     try:
         jax.jit(lambda x: x, compiler_options=options).lower(np.float64(0.0)).compile()
