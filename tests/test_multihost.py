@@ -41,16 +41,17 @@ sys.path.insert(0, tests)
 import ped_jax as pj
 from ped_jax._seam import estimate_batch_rounds
 from test_multihost import KW, N_MANY, maneuvers
-ms = maneuvers()
 model = pj.examples.unstable_linear_model()
 seen = []
 # 32 lanes for 40 maneuvers: the queue refills lanes, then the tail moves into 16, each device
 # gathering only its own lanes
 res, many = estimate_batch_rounds(model, maneuvers(N_MANY), **KW, batch_size=32,
                                   on_result=lambda i, r: seen.append(i))
-# the default lane count, each process reading a different free memory: process 1's holds two
-# lanes per device, 0's all; both must run the same lanes (the least), or a collective waits forever
-tight, stats = estimate_batch_rounds(model, ms, memory_bytes=None if pid == 0 else 4 * lane_bytes, **KW)
+# the default lane count, each process reading a different free memory: process 1's holds eight
+# lanes per device, 0's all 40; both must run the same lanes (the least), or a collective waits
+# forever.  16 lanes in all: the program of the tail above serves (no third program to compile)
+tight, stats = estimate_batch_rounds(model, maneuvers(N_MANY), memory_bytes=None if pid == 0 else 16 * lane_bytes,
+                                     **KW)
 dump = lambda rs: [dict(maneuvers=r.maneuvers, params=r.params, std=r.std) for r in rs]
 json.dump(dict(processes=jax.process_count(), local=jax.local_device_count(), seen=seen, results=dump(res),
                tight=dump(tight), stats={k: stats[k] for k in ("devices", "lane_buckets")},
@@ -127,8 +128,8 @@ def test_two_processes_equal_one(two, alone):
 def test_lanes_span_both_processes(two, alone):
     """By default the lanes use every process's device (on CPU the cap on devices is per process),
     and the process with the least free memory sets the lanes of all."""
-    alone = alone[0]
+    alone = alone[2]
     for got in two:
-        assert got["stats"] == {"devices": 2, "lane_buckets": [4]}  # two lanes per device, on both
+        assert got["stats"] == {"devices": 2, "lane_buckets": [16]}  # eight lanes per device, on both
         assert _worst(got["tight"], alone, "params") <= 1e-12
         assert _worst(got["tight"], alone, "std") <= 1e-12
