@@ -40,6 +40,7 @@ from ._equation_error import equation_error  # noqa: E402
 from ._estimate import estimate, estimate_batch  # noqa: E402
 from ._filter_info import FilterInfo  # noqa: E402
 from ._io import from_arrays, from_dataframe, load_ascii, load_csv, load_npz, save_csv, save_npz  # noqa: E402
+from ._io_mat import load_mat  # noqa: E402  (SciPy imported on the first call)
 from ._maneuver import Maneuver  # noqa: E402
 from ._modal import Mode, Modes, modes  # noqa: E402
 from ._model import LinearModel, Model, Parameter  # noqa: E402
@@ -77,6 +78,7 @@ __all__ = [
     "from_dataframe",
     "load_ascii",
     "load_csv",
+    "load_mat",
     "load_npz",
     "save_csv",
     "save_npz",

@@ -17,6 +17,9 @@ An angle channel (a name containing alpha/alf/theta/the/beta/bet/phi, or the
 unit ``"rad"``) with a value beyond ±π raises a :class:`UserWarning`: it looks
 like degrees where the model expects radians.  Use ``scale={"alpha": math.pi / 180}``
 to convert on loading.
+
+A channel can also be computed from the loaded columns: ``derived={"delta_a": lambda c:
+(c["da_right"] - c["da_left"]) / 2}`` (every loader; see :mod:`ped_jax._derived`).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._derived import Columns as _Columns, Derived, compute as _derive, derived_map
 from ._maneuver import Maneuver, check_tolerance, label_map, real_array, real_number, unit_label, uniform_time
 
 __all__ = ["from_arrays", "from_dataframe", "load_ascii", "load_csv", "load_npz", "save_csv", "save_npz"]
@@ -266,6 +270,7 @@ def from_arrays(
     initial_state: Mapping[str, float] | None = None,
     scale: Mapping[str, float] | None = None,
     time_tolerance: float = 1e-3,
+    derived: Derived | None = None,
 ) -> Maneuver:
     """A maneuver from an ``(N, k)`` array whose columns are named by ``names``.
 
@@ -283,6 +288,11 @@ def from_arrays(
             (default 1e-3: recorders often print jittered time stamps such as
             18.40001); within it the times are replaced by the uniform grid
             ``t[0] + k * mean step``, beyond it the sampling is an error.
+        derived: channel -> function of the loaded columns, for channels computed on
+            loading, e.g. ``{"delta_a": lambda c: (c["da_right"] - c["da_left"]) / 2}``: the
+            function gets a read-only mapping column name -> ``(N,)`` float64 array (the
+            whole record, before the time slice and before ``scale``, which applies to
+            its result) and returns the ``(N,)`` values.  The same in every loader.
 
     Rows in error messages are 0-based sample indices.
     """
@@ -305,10 +315,12 @@ def from_arrays(
         if t.shape != (arr.shape[0],):
             raise ValueError(f"{source}: time has shape {t.shape} but data has {arr.shape[0]} rows")
     inputs, outputs = _check_names(source, inputs, outputs, time_name)
-    missing = [c for c in inputs + outputs if c not in col]
+    derived = derived_map(source, derived, inputs, outputs)
+    missing = [c for c in inputs + outputs if c not in col and c not in derived]
     if missing:
         raise ValueError(f"{source}: channel {missing[0]!r} is not among the names {list(names)}")
-    chans = {c: col[c] for c in inputs + outputs}
+    chans = {c: col[c] for c in inputs + outputs if c not in derived}
+    chans.update(_derive(source, derived, _Columns(names, col.__getitem__), arr.shape[0]))
     return _build(source, time_name, t, chans, _sample_row, inputs, outputs, units, t_start, t_end,
                   name, initial_state, scale, time_tolerance)
 
@@ -327,12 +339,14 @@ def from_dataframe(
     initial_state: Mapping[str, float] | None = None,
     scale: Mapping[str, float] | None = None,
     time_tolerance: float = 1e-3,
+    derived: Derived | None = None,
 ) -> Maneuver:
     """A maneuver from a pandas ``DataFrame`` (pandas is optional: it is not imported here).
 
     ``time`` names the time column (``None``: the index); ``columns`` maps a
     channel to its DataFrame column label where they differ.  Other arguments as
-    for :func:`from_arrays`.  Rows in errors: the 0-based position and the index label.
+    for :func:`from_arrays` (``derived`` functions get the columns by label and by
+    the channel names of ``columns``).  Rows in errors: the 0-based position and the index label.
     """
     source = f"DataFrame {name!r}"
     if not hasattr(df, "columns") or not hasattr(df, "index"):
@@ -341,6 +355,7 @@ def from_dataframe(
     labels = list(df.columns)
     time_name = "t" if time is None else str(time)
     inputs, outputs = _check_names(source, inputs, outputs, time_name)
+    derived = derived_map(source, derived, inputs, outputs)
 
     def get(ch: str, label) -> np.ndarray:
         if label not in labels:
@@ -361,7 +376,9 @@ def from_dataframe(
             raise ValueError(f"{source}: the index is not numeric time: {err}") from None
     else:
         t = get(time_name, columns.get(time_name, time_name))
-    chans = {c: get(c, columns.get(c, c)) for c in inputs + outputs}
+    chans = {c: get(c, columns.get(c, c)) for c in inputs + outputs if c not in derived}
+    names = [str(lab) for lab in labels] + list(columns)
+    chans.update(_derive(source, derived, _Columns(names, lambda c: get(c, columns.get(c, c))), t.size))
     index = list(df.index)
 
     def row(k: int) -> str:
@@ -386,12 +403,15 @@ def load_npz(
     initial_state: Mapping[str, float] | None = None,
     scale: Mapping[str, float] | None = None,
     time_tolerance: float = 1e-3,
+    derived: Derived | None = None,
 ) -> Maneuver:
     """A maneuver from an ``.npz`` file holding one 1-D array per channel.
 
     ``columns`` maps a channel to its array key where they differ.  A file written
     by :func:`save_npz` also carries the inputs, outputs, units, name and initial
-    state, used where the arguments are not given.  Rows in errors: 0-based samples.
+    state, used where the arguments are not given.  ``derived`` as for
+    :func:`from_arrays` (the functions get the arrays by key and by the channel names
+    of ``columns``).  Rows in errors: 0-based samples.
     """
     source = _source(path)
     with _open_npz(path, source) as npz:
@@ -409,6 +429,7 @@ def load_npz(
             initial_state = meta["initial_state"]
         columns = _column_map(source, columns)
         inputs, outputs = _check_names(source, inputs, outputs, time)
+        derived = derived_map(source, derived, inputs, outputs)
 
         def get(ch: str) -> np.ndarray:
             key = columns.get(ch, ch)
@@ -425,10 +446,13 @@ def load_npz(
         t = get(time)
         chans = {}
         for c in inputs + outputs:
+            if c in derived:
+                continue
             a = get(c)
             if a.shape != t.shape:
                 raise ValueError(f"{source}: channel {c!r} has {a.size} samples, time {time!r} has {t.size}")
             chans[c] = a
+        chans.update(_derive(source, derived, _Columns(keys + list(columns), get), t.size))
     return _build(source, time, t, chans, _sample_row, inputs, outputs, units, t_start, t_end,
                   name, initial_state, scale, time_tolerance)
 
@@ -656,6 +680,7 @@ def load_csv(
     initial_state: Mapping[str, float] | None = None,
     scale: Mapping[str, float] | None = None,
     time_tolerance: float = 1e-3,
+    derived: Derived | None = None,
 ) -> Maneuver:
     """A maneuver from a CSV file with a header row.
 
@@ -672,6 +697,9 @@ def load_csv(
         name: the maneuver label (default: the file name without extension).
         delimiter: the field separator.
         initial_state, scale, time_tolerance: as for :func:`from_arrays`.
+        derived: channel -> function of the loaded columns, as for :func:`from_arrays`;
+            the columns are named by the header (without the unit) and by the
+            channel names of ``columns``.
 
     Rows in error messages are 1-based line numbers of the file.
     """
@@ -691,14 +719,18 @@ def load_csv(
     if not rows:
         raise ValueError(f"{source}: no data rows after the header (line {hline})")
     ncols = len(header)
+    derived = derived_map(source, derived, inputs, outputs)
+    index = lambda c: _column_index(source, c, columns.get(c, c), ncols, header, hline)  # noqa: E731
     cols = {time_name: _column_index(source, time_name, time_spec, ncols, header, hline)}
-    for c in inputs + outputs:
-        cols[c] = _column_index(source, c, columns.get(c, c), ncols, header, hline)
+    cols.update({c: index(c) for c in inputs + outputs if c not in derived})
     header_units = {c: u for c in cols if (u := _split_unit(header[cols[c]])[1])}
-    data = _parse_table(source, rows, cols, ncols, f"the header (line {hline})",
-                        lambda j: f"column {j + 1} {header[j].strip()!r}")
+    reference, col_text = f"the header (line {hline})", lambda j: f"column {j + 1} {header[j].strip()!r}"
+    data = _parse_table(source, rows, cols, ncols, reference, col_text)
     lines_of = [ln for ln, _ in rows]
     t = data.pop(time_name)
+    names = [_split_unit(h)[0] for h in header] + list(columns)
+    read = lambda c: _parse_table(source, rows, {c: index(c)}, ncols, reference, col_text)[c]  # noqa: E731
+    data.update(_derive(source, derived, _Columns(names, read), t.size))
     return _build(source, time_name, t, data, lambda k: f"line {lines_of[k]}", inputs, outputs,
                   {**header_units, **_units(source, units)}, t_start, t_end,
                   Path(path).stem if name is None else name, initial_state, scale, time_tolerance)
@@ -720,6 +752,7 @@ def load_ascii(
     initial_state: Mapping[str, float] | None = None,
     scale: Mapping[str, float] | None = None,
     time_tolerance: float = 1e-3,
+    derived: Derived | None = None,
 ) -> Maneuver:
     """A maneuver from a whitespace-separated text file without a header.
 
@@ -733,6 +766,10 @@ def load_ascii(
         time: the time channel's name in ``columns`` (or its 1-based column number).
         units, t_start, t_end, initial_state, scale, time_tolerance: as for :func:`load_csv`.
         name: the maneuver label (default: the file name without extension).
+        derived: channel -> function of the loaded columns, as for :func:`from_arrays`;
+            the columns are those named in ``columns`` (a column only a derived
+            channel uses is named there too), e.g. ``columns={"da_l": 5, "da_r": 6}``
+            with ``derived={"delta_a": lambda c: (c["da_r"] - c["da_l"]) / 2}``.
 
     Fortran exponents (``1.0D-03``) are read.  Rows in error messages are 1-based
     line numbers of the file.
@@ -752,19 +789,24 @@ def load_ascii(
         raise ValueError(f"{source}: no data rows")
     _refuse_delimited(source, [(ln, lines[ln - 1]) for ln, _ in rows[:2]])
     ncols = len(rows[0][1])
-    cols = {}
-    for c in (time_name,) + inputs + outputs:
+    derived = derived_map(source, derived, inputs, outputs)
+
+    def index(c: str) -> int:
         spec = time_spec if c == time_name else columns.get(c)
         if spec is None:
             raise ValueError(f"{source}: missing channel {c!r}: it is not in columns {dict(columns)}")
         if isinstance(spec, str):
             raise TypeError(f"{source}: columns[{c!r}] must be a 1-based column number (the file has no "
                             f"header), got {spec!r}")
-        cols[c] = _column_index(source, c, spec, ncols, None)
-    data = _parse_table(source, rows, cols, ncols, f"the first data line (line {rows[0][0]})",
-                        lambda j: f"column {j + 1}")
+        return _column_index(source, c, spec, ncols, None)
+
+    cols = {c: index(c) for c in (time_name,) + inputs + outputs if c not in derived}
+    reference, col_text = f"the first data line (line {rows[0][0]})", lambda j: f"column {j + 1}"
+    data = _parse_table(source, rows, cols, ncols, reference, col_text)
     lines_of = [ln for ln, _ in rows]
     t = data.pop(time_name)
+    read = lambda c: _parse_table(source, rows, {c: index(c)}, ncols, reference, col_text)[c]  # noqa: E731
+    data.update(_derive(source, derived, _Columns(list(columns), read), t.size))
     return _build(source, time_name, t, data, lambda k: f"line {lines_of[k]}", inputs, outputs,
                   units, t_start, t_end, Path(path).stem if name is None else name,
                   initial_state, scale, time_tolerance)

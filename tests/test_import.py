@@ -37,6 +37,7 @@ ORIGIN = {
     "from_dataframe": "_io",
     "load_ascii": "_io",
     "load_csv": "_io",
+    "load_mat": "_io_mat",
     "load_npz": "_io",
     "save_csv": "_io",
     "save_npz": "_io",
