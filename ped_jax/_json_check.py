@@ -85,7 +85,7 @@ def _check(d: dict) -> None:
         if has_filter:
             _filter(d["filter"], len(maneuvers), outputs)
     if free is not None:
-        _history(d.get("history"), free)
+        _history(d.get("history"), free, maneuver_free)
 
 
 # -- numbers ----------------------------------------------------------------------------------------
@@ -375,8 +375,9 @@ def _arrays(d: dict, nm: int, outputs: list[str]) -> None:
         _array(R, "R", expected, f"({ny}, {ny}) or ({nm}, {ny}, {ny}) per maneuver: {columns}")
 
 
-def _history(h, free: list[str]) -> None:
-    """One entry per accepted iteration in every list, a row of values for each free parameter."""
+def _history(h, free: list[str], maneuver_free: list[str] | None = None) -> None:
+    """One entry per accepted iteration in every list, a row of values for each free parameter
+    (``maneuver_params``, which older documents lack: of free per-maneuver parameters only)."""
     if not isinstance(h, dict):
         return
     lengths = {}
@@ -397,6 +398,15 @@ def _history(h, free: list[str]) -> None:
             if not isinstance(v, list):
                 raise _Contradiction(_key("history.params", n), f"{_kind(v)}, expected a list")
             lengths[_key("params", n)] = len(v)
+    per_maneuver = h.get("maneuver_params")
+    if isinstance(per_maneuver, dict) and maneuver_free is not None:
+        for n, v in per_maneuver.items():
+            if n not in maneuver_free:
+                raise _Contradiction(_key("history.maneuver_params", n),
+                                     f"{n!r} is not a free per-maneuver parameter of the document")
+            if not isinstance(v, list):
+                raise _Contradiction(_key("history.maneuver_params", n), f"{_kind(v)}, expected a list")
+            lengths[_key("maneuver_params", n)] = len(v)
     if len(set(lengths.values())) > 1:
         first = next(iter(lengths))
         bad = next(k for k, n in lengths.items() if n != lengths[first])

@@ -29,7 +29,11 @@ CORRELATION_FLAG = 0.9
 
 @dataclasses.dataclass(frozen=True)
 class History:
-    """One row per accepted iteration (row 0: the start values of the first stage)."""
+    """One row per accepted iteration (row 0: the start values of the first stage).
+
+    ``params`` holds the free model parameters; ``maneuver_params`` the free per-maneuver
+    ones (initial states, biases), qualified as in ``correlation_names``: ``"x0_q[m1]"``.
+    """
 
     iteration: np.ndarray
     stage: np.ndarray
@@ -38,6 +42,7 @@ class History:
     det_R: np.ndarray
     step_norm: np.ndarray
     params: dict[str, np.ndarray]
+    maneuver_params: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.iteration.size)
@@ -73,7 +78,8 @@ class EstimationResult:
     ``params`` holds every model parameter (free ones estimated, fixed ones as
     given); ``std`` and ``rel_std_pct`` the Cramér-Rao standard deviations of the
     free ones.  Per-maneuver initial states and biases are kept apart, in
-    ``maneuver_params[maneuver][name]`` and ``maneuver_std[maneuver][name]``.
+    ``maneuver_params[maneuver][name]``, ``maneuver_start[maneuver][name]``,
+    ``maneuver_std[maneuver][name]`` and ``maneuver_std_corrected[maneuver][name]``.
     ``correlation`` covers every free parameter, in the order of
     ``correlation_names`` (the model's, then the qualified per-maneuver ones).
     ``R`` is (n_outputs, n_outputs), or (n_maneuvers, n_outputs, n_outputs) when
@@ -128,6 +134,9 @@ class EstimationResult:
     covariance_corrected: np.ndarray | None = None
     """The coloured-residual covariance whose diagonal ``std_corrected`` is, in ``correlation_names`` order
     (NaN rows and columns for the parameters in ``cr_removed``); None where not computed."""
+    maneuver_start: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
+    """The start values of the per-maneuver parameters, as ``maneuver_params`` (empty in results read from
+    JSON written before they were kept)."""
 
     @property
     def converged(self) -> bool:
@@ -245,7 +254,7 @@ class EstimationResult:
             "params": self.params, "start": self.start, "std": finite(self.std),
             "rel_std_pct": finite(self.rel_std_pct), "std_missing": missing,
             "maneuver_free": list(self.maneuver_free),
-            "maneuver_params": self.maneuver_params,
+            "maneuver_params": self.maneuver_params, "maneuver_start": self.maneuver_start,
             "maneuver_std": {m: finite(v) for m, v in self.maneuver_std.items()},
             "correlation": None if no_bounds else self.correlation.tolist(),
             "information": self.information.tolist() if np.all(np.isfinite(self.information)) else None,
@@ -258,6 +267,7 @@ class EstimationResult:
                 "coupling": list(self.history.coupling), "cost": self.history.cost.tolist(),
                 "det_R": self.history.det_R.tolist(), "step_norm": self.history.step_norm.tolist(),
                 "params": {k: v.tolist() for k, v in self.history.params.items()},
+                "maneuver_params": {k: v.tolist() for k, v in self.history.maneuver_params.items()},
             },
             "stages": [dataclasses.asdict(s) for s in self.stages],
             "coupling": self.coupling, "status": self.status.value, "message": self.message,
@@ -352,6 +362,7 @@ class EstimationResult:
                 iteration=np.array(h["iteration"], dtype=int), stage=np.array(h["stage"], dtype=int),
                 coupling=tuple(h["coupling"]), cost=arr(h["cost"]), det_R=arr(h["det_R"]),
                 step_norm=arr(h["step_norm"]), params={k: arr(v) for k, v in h["params"].items()},
+                maneuver_params={k: arr(v) for k, v in h.get("maneuver_params", {}).items()},
             ),
             stages=tuple(StageRecord(**{**s, "groups": tuple(tuple(g) for g in s["groups"])}) for s in d["stages"]),
             coupling=d["coupling"], status=Status(d["status"]), message=d["message"],
@@ -361,6 +372,7 @@ class EstimationResult:
             filter=None if d.get("filter") is None else FilterInfo.from_dict(d["filter"]),
             covariance_corrected=None if d.get("covariance_corrected") is None
             else arr(d["covariance_corrected"]).reshape((n_all, n_all)),
+            maneuver_start={m: fl(v) for m, v in d.get("maneuver_start", {}).items()},
         )
 
 

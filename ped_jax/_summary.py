@@ -125,18 +125,25 @@ def _parameter_table(r: EstimationResult, ref: dict[str, float]) -> list[str]:
 
 
 def _maneuver_table(r: EstimationResult, m_ref: dict[tuple[str, str], float]) -> list[str]:
+    """The per-maneuver parameters with the columns of the parameter table ("fixed" for a fixed one)."""
     # the widths of old (14, 18) unless a name needs more: one space at least between columns
     wm = max([14] + [len(m) + 1 for m, vals in r.maneuver_params.items() if vals])
     wn = max([18] + [len(n) + 1 for vals in r.maneuver_params.values() for n in vals])
     extra = f"  {'reference':>13}  {'offset %':>9}  {'offset/std':>10}" if m_ref else ""
-    lines = ["", f"{'maneuver':<{wm}}{'parameter':<{wn}}{'value':>13}  {'CR std':>11}{extra}",
-             "-" * (wm + wn + 26 + len(extra))]
+    lines = ["", f"{'maneuver':<{wm}}{'parameter':<{wn}}{'start':>13}  {'estimate':>13}  {'CR std':>11}  "
+             f"{'std %':>8}  {'corrected':>11}{extra}", "-" * (wm + wn + 65 + len(extra))]
     for m, vals in r.maneuver_params.items():
         for n, v in vals.items():
+            start = r.maneuver_start.get(m, {}).get(n)
             sd = r.maneuver_std.get(m, {}).get(n)
-            sd_text = _cell(sd, 11, ".4g") if sd is not None else f"{'fixed':>11}"
+            if sd is None:
+                bounds = f"{'fixed':>11}  {'':>8}  {'':>11}"
+            else:
+                pct = 100.0 * sd / abs(v) if v != 0 and math.isfinite(sd) else math.nan
+                bounds = (f"{_cell(sd, 11, '.4g')}  {_cell(pct, 8, '.3g')}  "
+                          f"{_cell(r.maneuver_std_corrected.get(m, {}).get(n, math.nan), 11, '.4g')}")
             cols = _offsets(v, m_ref.get((m, n)), sd) if m_ref else ""
-            lines.append(f"{m:<{wm}}{n:<{wn}}{v:>13.6g}  {sd_text}{cols}".rstrip())
+            lines.append(f"{m:<{wm}}{n:<{wn}}{_cell(start, 13, '.6g')}  {v:>13.6g}  {bounds}{cols}".rstrip())
     return lines
 
 

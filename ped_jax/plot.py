@@ -26,6 +26,7 @@ pattern and marker, so that they stay apart in grey print.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -249,6 +250,18 @@ def _reference(reference, names: Sequence[str]) -> dict[str, float]:
     return ref
 
 
+def _per_maneuver_reference(reference, qualified: Sequence[str]):
+    """``reference`` with a plain per-maneuver name (``"x0_q"``) given to each of its qualified ones."""
+    if not isinstance(reference, Mapping):
+        return reference
+    out = dict(reference)
+    for q in qualified:
+        plain = q.split("[", 1)[0]  # a parameter name holds no "["; a maneuver name may
+        if plain in reference and q not in reference:
+            out[q] = reference[plain]
+    return out
+
+
 def convergence(
     result: EstimationResult,
     reference: Mapping[str, float] | None = None,
@@ -268,9 +281,13 @@ def convergence(
     the panels; a stage starts by re-evaluating the previous estimates under its
     coupling, at the same iteration.
 
+    Every estimated parameter is shown: the model's, then the per-maneuver initial
+    states and biases, qualified as in ``result.correlation_names`` (``"x0_q[m1]"``).
+
     Arguments:
         result: the estimate.
-        reference: parameter -> reference value (optional, for some or all parameters).
+        reference: parameter -> reference value (optional, for some or all parameters;
+            a per-maneuver one qualified, or plain for every maneuver: ``"x0_q"``).
         params: the parameters to show (default: all in the history).
         title, path, dpi: as for :func:`time_histories`.
 
@@ -279,9 +296,9 @@ def convergence(
     """
     if not isinstance(result, EstimationResult):
         raise TypeError(f"result: expected an EstimationResult, got {type(result).__name__}")
-    h = result.history
+    h = dataclasses.replace(result.history, params={**result.history.params, **result.history.maneuver_params})
     names = S.channels("params", params, list(h.params))
-    ref = _reference(reference, names)
+    ref = _reference(_per_maneuver_reference(reference, list(result.history.maneuver_params)), names)
     pct = [n for n in names if ref.get(n, 0.0) != 0.0]
     absolute = [n for n in names if n not in pct]
     ncols = min(4, max(1, len(absolute)))

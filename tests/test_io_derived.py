@@ -164,3 +164,10 @@ def test_y13aus_port_estimates_from_the_plain_loader():
                     schedule=[("coupled", 40)])
     assert r.converged and len(r.free) + len(r.maneuver_free) == 22
     assert all(np.isfinite(list(r.std.values())))
+    # the 7 biases are reported and drawn like the 15 derivatives (issue 27, item 4)
+    from ped_jax import plot
+
+    text = r.summary()
+    rows = [ln.split() for ln in text.splitlines() if ln.startswith("y13aus_da1 ")]
+    assert len(rows) == 7 and all(len(cells) == 7 and cells[2] == "0" for cells in rows)  # start 0
+    assert len([ax for ax in plot.convergence(r).axes if ax.get_title()]) == 22

@@ -251,6 +251,39 @@ def test_convergence_partial_reference_shows_every_parameter(case):
     assert "(no reference)" in titles["Zde"].get_title() and "(reference 0)" in titles["Mq"].get_title()
 
 
+@pytest.fixture(scope="module")
+def per_maneuver_case():
+    """Two maneuvers, each with its initial q and alpha bias; one of them fixed."""
+    ms = [H.with_noise(H.stable_maneuver(n=200, name=f"m{k}"), {"alpha": 2e-4, "q": 5e-4}, seed=k)
+          for k in (1, 2)]
+    r = pj.estimate(H.stable_model(), ms, initial_states=["q"], output_biases=["alpha"],
+                    fixed=[f"x0_q[{ms[1].name}]"], schedule=[("decoupled", 3), ("coupled", 15)])
+    assert r.converged and len(r.maneuver_free) == 3
+    return r
+
+
+def test_convergence_shows_every_estimated_parameter_per_maneuver_ones_too(per_maneuver_case):
+    """Issue 27, item 4: the initial states and biases get their panels (they were missing)."""
+    r = per_maneuver_case
+    fig = plot.convergence(r)
+    panels = {ax.get_title(): ax for ax in fig.axes if ax.get_title()}
+    assert sorted(panels) == sorted(r.correlation_names)  # each estimated parameter once, no fixed one
+    for q in r.maneuver_free:  # every accepted iteration of every stage, as the history holds it
+        y = np.concatenate([ln.get_ydata() for ln in panels[q].lines if ln.get_marker() == "o"])
+        np.testing.assert_allclose(y, r.history.maneuver_params[q])
+        assert y[-1] == pytest.approx(r.maneuver_params[q.split("[")[1][:-1]][q.split("[")[0]])
+    # a reference for a per-maneuver parameter, plain (every maneuver) or qualified
+    ref = plot.convergence(r, reference={"Ma": -8.0, "bias_alpha": 0.0, "x0_q": 0.001})
+    top = ref.axes[0]
+    assert sorted(t.get_text() for t in top.get_legend().get_texts()) == sorted(
+        ["Ma"] + [q for q in r.maneuver_free if q.startswith("x0_q")])
+    titles = [ax.get_title() for ax in ref.axes if ax.get_title()]
+    assert len(titles) + len(top.get_legend().get_texts()) == len(r.correlation_names)
+    assert all("(reference 0)" in t for t in titles if t.startswith("bias_alpha"))
+    only = plot.convergence(r, params=[r.maneuver_free[0]])
+    assert [ax.get_title() for ax in only.axes if ax.get_title()] == [r.maneuver_free[0]]
+
+
 @pytest.mark.parametrize("reference", [None, H.STABLE_TRUTH, {"Za": -1.5}])
 def test_stage_labels_clear_of_curves(case, reference):
     _, _, r, _ = case

@@ -68,7 +68,7 @@ def test_diverged_summary_says_not_available_instead_of_nan(diverged):
     assert len(rows) == 5 and all(ln.split()[-2:] == ["n/a", "n/a"] for ln in rows)
     assert "CR std not available for every parameter (diverged" in text
     assert "correlations: not available" in text
-    assert re.search(r"x0_q\s+\S+\s+n/a", text)
+    assert re.search(r"x0_q\s+\S+\s+\S+\s+n/a", text)  # start, estimate, then no CR std
 
 
 def test_diverged_json_names_what_is_missing_and_round_trips(diverged, tmp_path):

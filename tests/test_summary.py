@@ -1,7 +1,9 @@
 """The summary table: reference columns, and alignment with long parameter and maneuver names."""
 
+import json
 import re
 
+import numpy as np
 import pytest
 
 import helpers as H
@@ -10,7 +12,7 @@ import ped_jax as pj
 LONG = {"Za": "Z_alpha_per_rad_long", "Zde": "Z_delta_e_per_rad", "Ma": "M_alpha_per_s2_long",
         "Mq": "M_q_per_s", "Mde": "M_delta_e_per_s2"}
 PARAMETER_COLUMNS = ("start", "estimate", "CR std", "std %", "corrected", "reference", "offset %", "offset/std")
-MANEUVER_COLUMNS = ("value", "CR std", "reference", "offset %", "offset/std")
+MANEUVER_COLUMNS = PARAMETER_COLUMNS  # per-maneuver parameters: the same columns (issue 27, item 4)
 
 
 @pytest.fixture(scope="module")
@@ -59,6 +61,40 @@ def test_long_names_keep_the_tables_aligned(long_names, with_reference):
     assert len(max(r.maneuvers, key=len)) > 14 and len(rows) == len(names) == 4
     _check_aligned(header, rule, list(zip(rows, names)), ["maneuver", "parameter"], MANEUVER_COLUMNS)
     assert ("reference" in text) == with_reference
+
+
+def test_per_maneuver_rows_give_start_std_pct_and_corrected_std(long_names):
+    """Initial states and output biases are reported like any parameter (issue 27, item 4)."""
+    r = long_names
+    header, _, rows = _block(r.summary(), "maneuver")
+    assert header.split() == ["maneuver", "parameter", "start", "estimate", "CR", "std", "std", "%", "corrected"]
+    names = [(m, n) for m, vals in r.maneuver_params.items() for n in vals]
+    assert sorted(f"{n}[{m}]" for m, n in names) == sorted(r.maneuver_free)
+    for (m, n), row in zip(names, rows):
+        cells = row[row.index(n, len(m)) + len(n):].split()
+        v, sd = r.maneuver_params[m][n], r.maneuver_std[m][n]
+        start = r.maneuver_start[m][n]
+        assert cells == [f"{start:.6g}", f"{v:.6g}", f"{sd:.4g}", f"{100 * sd / abs(v):.3g}",
+                         f"{r.maneuver_std_corrected[m][n]:.4g}"], (m, n, row)
+    # x0_q starts at the first measured q of its maneuver; biases at 0
+    first = {m: r.maneuver_start[m]["x0_q"] for m in r.maneuvers}
+    assert all(np.isfinite(list(first.values()))) and len(set(first.values())) == 2
+    assert all(r.maneuver_start[m]["bias_alpha"] == 0.0 for m in r.maneuvers)
+
+
+def test_per_maneuver_start_and_history_survive_json(long_names):
+    r = long_names
+    back = pj.EstimationResult.from_json(r.to_json())
+    assert back.maneuver_start == r.maneuver_start and back.summary() == r.summary()
+    assert list(back.history.maneuver_params) == list(r.maneuver_free)
+    for q in r.maneuver_free:
+        np.testing.assert_array_equal(back.history.maneuver_params[q], r.history.maneuver_params[q])
+    # a document written before the start values were kept: start n/a, the rest as before
+    d = json.loads(r.to_json())
+    del d["maneuver_start"], d["history"]["maneuver_params"]
+    old = pj.EstimationResult.from_json(json.dumps(d))
+    _, _, rows = _block(old.summary(), "maneuver")
+    assert all(row.split()[-5] == "n/a" for row in rows) and old.history.maneuver_params == {}
 
 
 @pytest.fixture(scope="module")
