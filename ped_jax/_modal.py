@@ -177,17 +177,11 @@ def modes(model, result=None, *, params: Mapping[str, float] | None = None,
     values, names, cov, cov_c, note = _parameters(model, result, params)
     linear = isinstance(model, LinearModel)
     point = None if linear else _point(model, x, u)
-    const = {k: jnp.float64(v) for k, v in values.items()}
-
-    def state_matrix(theta):
-        p = {**const, **dict(zip(names, theta))}
-        if linear:
-            return model.F(p)
-        x0, u0 = (jnp.array(list(point[k].values()), jnp.float64) for k in ("x", "u"))
-        return jax.jacfwd(lambda xx: jnp.asarray(model.state_fn(xx, u0, p), jnp.float64))(x0)
-
-    theta = jnp.array([values[n] for n in names], jnp.float64)
-    A, dA = (np.asarray(v, dtype=np.float64) for v in jax.jit(_with_jacobian(state_matrix))(theta))
+    const = {k: np.float64(v) for k, v in values.items() if k not in names}
+    theta = np.array([values[n] for n in names], np.float64)
+    x0, u0 = (np.zeros(0) if linear else np.array(list(point[k].values()), np.float64) for k in ("x", "u"))
+    key = _Linearisation(model, model.structure_key, tuple(names), linear)
+    A, dA = (np.asarray(v, dtype=np.float64) for v in _state_matrix_and_jacobian(key, const, theta, x0, u0))
     if not np.all(np.isfinite(A)):
         raise ValueError(f"model: the state matrix of {model.name!r} is not finite at these parameters"
                          + ("" if linear else " and this point"))
@@ -201,11 +195,35 @@ def modes(model, result=None, *, params: Mapping[str, float] | None = None,
                  propagated=names if cov is not None else (), note=note)
 
 
-def _with_jacobian(fn):
-    """θ -> (fn(θ), ∂fn/∂θ), the Jacobian by forward mode (last axis θ)."""
-    def both(theta):
-        return fn(theta), jax.jacfwd(fn)(theta)
-    return both
+TRACES = {"modes": 0}
+
+
+@dataclasses.dataclass(frozen=True)
+class _Linearisation:
+    """What the modes program of a model depends on (its jit cache key): the model through its
+    structural key, the names of the propagated parameters θ, linear or linearised.  Values, the
+    point and the held parameters are arrays beside it: one program per model structure."""
+
+    model: object = dataclasses.field(compare=False, hash=False, repr=False)
+    model_key: object
+    names: tuple[str, ...]
+    linear: bool
+
+
+@program
+def _state_matrix_and_jacobian(key: _Linearisation, const, theta, x0, u0):
+    """(A(θ), ∂A/∂θ), the Jacobian by forward mode (last axis θ): A is a LinearModel's F, else
+    ∂f/∂x of the state equations at (x0, u0)."""
+    TRACES["modes"] += 1
+    model = key.model
+
+    def state_matrix(th):
+        p = {**const, **dict(zip(key.names, th))}
+        if key.linear:
+            return model.F(p)
+        return jax.jacfwd(lambda xx: jnp.asarray(model.state_fn(xx, u0, p), jnp.float64))(x0)
+
+    return state_matrix(theta), jax.jacfwd(state_matrix)(theta)
 
 
 def _parameters(model, result, params):

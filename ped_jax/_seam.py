@@ -19,7 +19,7 @@ import dataclasses
 
 import jax.numpy as jnp
 
-from . import _fem_solve, _simulate, _solve
+from . import _fem_solve, _modal, _simulate, _solve
 from ._compile import release_near_map_limit
 from ._coupling import resolve_coupling
 from ._estimate import _Options, _setup, run_setup
@@ -39,7 +39,7 @@ _DEFAULTS = dict(start=None, fixed=(), schedule=None, method="gauss-newton", cov
 
 def trace_counts() -> dict[str, int]:
     """How often each compiled program of ped_jax has been traced in this process."""
-    return {**_solve.TRACES, **_simulate.TRACES, **_fem_solve.TRACES}
+    return {**_solve.TRACES, **_simulate.TRACES, **_fem_solve.TRACES, **_modal.TRACES}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -152,6 +152,32 @@ def test_linearised_model_equals_the_linear_model(stable_result):
     assert "linearised at alpha = 0.3, q = 0, de = 0" in c.table()
 
 
+def test_one_modes_program_per_model_structure(stable_result):
+    """New parameter values, a new point and a rebuilt model reuse the program (it was traced on
+    every call)."""
+    from ped_jax._seam import trace_counts
+
+    def nonlinear():
+        return pj.Model(("alpha", "q"), ("de",), ("alpha", "q"), _sine_state_fn, lambda x, u, p: x,
+                        dict(H.STABLE_TRUTH))
+
+    pj.modes(H.stable_model(), stable_result)
+    pj.modes(nonlinear(), stable_result, x=[0.1, 0.0])
+    pj.modes(H.stable_model(), params={"Ma": -7.0, "Mq": -3.0})  # no result: nothing propagated
+    n = trace_counts()["modes"]
+    a = pj.modes(H.stable_model().with_parameters({"Ma": -6.0}), stable_result)
+    b = pj.modes(nonlinear(), stable_result, x=[0.3, 0.1], u=[0.01])
+    c = pj.modes(H.stable_model(), params={"Ma": -6.0})
+    assert trace_counts()["modes"] == n
+    assert a.A[1, 0] == stable_result.params["Ma"] and c.A[1, 0] == -6.0
+    assert b.point["x"] == {"alpha": 0.3, "q": 0.1}
+
+
+def _sine_state_fn(x, u, p):
+    return jnp.stack([p["Za"] * x[0] + x[1] + p["Zde"] * u[0],
+                      p["Ma"] * jnp.sin(x[0]) + p["Mq"] * x[1] + p["Mde"] * u[0]])
+
+
 def test_modes_in_the_summary_and_the_json(stable_result):
     r, model = stable_result, H.stable_model()
     md = pj.modes(model, r)
