@@ -6,6 +6,7 @@ results; the figures and the report read them.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import math
 import time
@@ -40,13 +41,18 @@ class Truth:
 
 def truth(seed: int = 0) -> Truth:
     """Fly the 3211, linearise the data set at trim, build the two estimation models."""
-    rec = ac.simulate_3211(seed=seed, noise=True)
-    ref = ac.table1_reference(rec)
-    # Both models in alpha, q, theta, V: they differ in the kinematics only (the nonlinear one's
-    # atmosphere is frozen at the trim altitude; the 3211 climbs about 7 m, 0.07 % in density).
-    lin, nl = ac.linear_kinematics_model(rec), ac.nonlinear_model(rec, altitude=False)
-    small = ac.linear_model(rec, name="small perturbations")  # both linearise to it at trim
-    lam = float(np.max(ac.open_loop_eigenvalues(rec.trim).real))
+    # The open-loop eigenvalues need the trim only: their program compiles in a second thread
+    # while the 3211 is flown (XLA's compile releases the GIL; 1.3 s off the demo's start).
+    tp = ac.trim()  # the trim simulate_3211 flies from (its program then runs again in microseconds)
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="ped_jax demo trim") as pool:
+        eig = pool.submit(ac.open_loop_eigenvalues, tp)
+        rec = ac.simulate_3211(seed=seed, noise=True)
+        ref = ac.table1_reference(rec)
+        # Both models in alpha, q, theta, V: they differ in the kinematics only (the nonlinear one's
+        # atmosphere is frozen at the trim altitude; the 3211 climbs about 7 m, 0.07 % in density).
+        lin, nl = ac.linear_kinematics_model(rec), ac.nonlinear_model(rec, altitude=False)
+        small = ac.linear_model(rec, name="small perturbations")  # both linearise to it at trim
+        lam = float(np.max(eig.result().real))
     lam_model = float(np.max(np.linalg.eigvals(ac.linear_matrices(small)[0]).real))
     fit = ac.linear_fit(rec, ac.ESTIMATED, ref)
     clean = rec.clean
