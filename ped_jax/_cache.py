@@ -73,6 +73,11 @@ def set_cache_dir(path: str | os.PathLike | None) -> None:
     why = _make_folder(path)
     if why is not None:
         raise ValueError(f"cache dir: cannot use {str(path)!r} as a folder: {why}; the cache setting is unchanged")
+    _use(path)
+
+
+def _use(path: Path) -> None:
+    """JAX's persistent cache in the folder ``path``, which exists."""
     jax.config.update("jax_enable_compilation_cache", True)
     jax.config.update("jax_compilation_cache_dir", str(path))
     # ped_jax's programs compile in 0.1-5 s each: keep them all.
@@ -93,7 +98,7 @@ def configure_default() -> None:
         return
     why = _make_folder(path)
     if why is None:
-        set_cache_dir(path)
+        _use(path)
         return
     env = os.environ.get("PED_JAX_CACHE_DIR")
     if env is not None and env not in _warned:
