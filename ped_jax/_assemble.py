@@ -7,7 +7,9 @@ import numpy as np
 from ._integrate import UNNAMED
 from ._per_maneuver import qualified
 from ._problem import describe_divergence, split_qualified
-from ._residuals import coloured_information, covariance, diagnose, projection_corrected, sandwich
+from ._model import LinearModel
+from ._residuals import (MODEL_NOISE_LAG_S, MODEL_NOISE_MISFIT, coloured_information, covariance, diagnose,
+                         model_noise_information, noise_responses, projection_corrected, sandwich)
 from ._results import EstimationResult, History, StageRecord
 from ._simulate import name_divergence
 from ._status import DIVERGED, SKIPPED, Status
@@ -39,9 +41,15 @@ def to_result(setup, out, data) -> EstimationResult:
     removed = {n: "singular information matrix: not identifiable" for n in singular}
     removed.update({n: f"on its {side}: the CR bound does not apply" for n, side in on_bounds.items()
                     if n not in removed})
+    e = [np.asarray(x) for x in out.residuals]
+    diagnostics = diagnose(e, model.outputs, float(np.min([float(d.h) for d in data])))
     if final >= 0:
         shapes = [d.Z.shape for d in data]
-        cov, cov_c = _bounds(free, Mfi, coloured_information(J, out.r, shapes), removed, J, shapes)
+        # white residuals keep the all-lags correction (≈ M⁻¹): a fit of process noise to them
+        # would only add its non-negative part of their sampling noise
+        noise = _noise_model(setup, out, data, final, params, maneuver_params) if diagnostics.coloured else None
+        cov, cov_c = _bounds(free, Mfi, coloured_information(J, out.r, shapes), removed, J, shapes,
+                             noise and (out.r, *noise))
     else:
         cov = cov_c = np.full((nf, nf), np.nan)
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
@@ -51,7 +59,6 @@ def to_result(setup, out, data) -> EstimationResult:
         rel = 100.0 * std / np.abs(theta)
     np.fill_diagonal(corr, 1.0)
 
-    e = [np.asarray(x) for x in out.residuals]
     yhat = [np.asarray(d.Z) - x for d, x in zip(data, e)]
     n_model = len(problem.free)
     maneuver_std = {m: {} for m in setup.maneuver_values}
@@ -67,7 +74,6 @@ def to_result(setup, out, data) -> EstimationResult:
         std=dict(zip(problem.free, std[:n_model].tolist())),
         rel_std_pct=dict(zip(problem.free, rel[:n_model].tolist())),
         maneuver_free=problem.maneuver_free, maneuver_params=maneuver_params, maneuver_std=maneuver_std,
-        maneuver_start={m: {n: float(v) for n, v in vals.items()} for m, vals in setup.maneuver_values.items()},
         correlation=corr, information=Mfi, R=R if problem.R_per_maneuver else R[0], outputs=model.outputs,
         maneuvers=tuple(m.name for m in setup.maneuvers), residuals=tuple(e),
         model_outputs=tuple(yhat), iterations=int(history.iteration[-1]) if len(history) else 0,
@@ -76,7 +82,7 @@ def to_result(setup, out, data) -> EstimationResult:
         status=status, message=message, fallback=fallback, divergence=divergence,
         std_corrected=dict(zip(problem.free, std_c[:n_model].tolist())), maneuver_std_corrected=maneuver_std_c,
         on_bounds=on_bounds, cr_removed=removed, covariance_corrected=cov_c,
-        residual_diagnostics=diagnose(e, model.outputs, float(np.min([float(d.h) for d in data]))),
+        residual_diagnostics=diagnostics,
     )
 
 
@@ -93,8 +99,6 @@ def _history(setup, out) -> History:
         cost=np.asarray(h.cost[:rows]), det_R=np.asarray(h.det_R[:rows]),
         step_norm=np.asarray(h.step_norm[:rows]),
         params={n: np.asarray(h.theta[:rows, i]) for i, n in enumerate(setup.problem.free)},
-        maneuver_params={n: np.asarray(h.theta[:rows, len(setup.problem.free) + i])
-                         for i, n in enumerate(setup.problem.maneuver_free)},
     )
 
 
@@ -165,14 +169,18 @@ def _on_bounds(free, theta, lo, hi) -> dict[str, str]:
     return out
 
 
-def _bounds(free, M, B, removed, J=None, shapes=None):
+def _bounds(free, M, B, removed, J=None, shapes=None, noise=None):
     """The classical CR covariance M⁻¹ and the coloured-residual one M⁻¹ B M⁻¹.
 
     Parameters in ``removed`` get NaN rows and columns; the others' bounds are
     those with the removed ones held at their values (M restricted to the rest).
-    With the weighted Jacobian ``J`` and the maneuvers' ``shapes``, B (the residuals'
-    :func:`coloured_information`) gets back the noise the estimate absorbed
-    (:func:`ped_jax._residuals.projection_corrected`, over the kept parameters).
+    With ``noise`` = (weighted residuals, sources, lags) (:func:`_noise_model`), B is
+    :func:`ped_jax._residuals.model_noise_information`: the noise as the model's response
+    to process noise, fitted to the residuals (issue 28).  Without it, or where that fit
+    misses the residuals (misfit above ``MODEL_NOISE_MISFIT``), B (the residuals'
+    :func:`coloured_information`) gets back the noise the estimate absorbed in the
+    all-lags sense (:func:`ped_jax._residuals.projection_corrected`), given the weighted
+    Jacobian ``J`` and the maneuvers' ``shapes``; both over the kept parameters.
     """
     nf = len(free)
     keep = np.flatnonzero(~np.isin(np.array(free), list(removed))) if removed else np.arange(nf)
@@ -180,9 +188,37 @@ def _bounds(free, M, B, removed, J=None, shapes=None):
     if keep.size:
         k = np.ix_(keep, keep)
         cov[k] = covariance(M[k])
-        Bk = B[k] if J is None else projection_corrected(B[k], np.asarray(J)[:, keep], shapes, cov[k])
+        Bk = None
+        if noise is not None and np.all(np.isfinite(cov[k])):
+            Bk, misfit = model_noise_information(np.asarray(J)[:, keep], noise[0], shapes, cov[k], *noise[1:])
+            Bk = Bk if Bk is not None and misfit <= MODEL_NOISE_MISFIT else None
+        if Bk is None:
+            Bk = B[k] if J is None else projection_corrected(B[k], np.asarray(J)[:, keep], shapes, cov[k])
         cov_c[k] = sandwich(cov[k], Bk)
     return cov, cov_c
+
+
+def _noise_model(setup, out, data, final, params, maneuver_params):
+    """The noise sources and fitted lags of :func:`ped_jax._residuals.model_noise_information`
+    per maneuver, or None: only for a :class:`LinearModel` estimated coupled (its F and H at the
+    estimate give the responses; decoupled equations or a nonlinear model keep the fallback)."""
+    model = setup.problem.model
+    if not isinstance(model, LinearModel) or setup.schedule[final][0].label != "coupled":
+        return None
+    R = np.asarray(out.R)
+    sources, lags = [], []
+    try:
+        for i, (m, d) in enumerate(zip(setup.maneuvers, data)):
+            F, _, H, _ = model.matrices(maneuver_params.get(m.name, params))
+            W = np.linalg.inv(np.linalg.cholesky(R[min(i, R.shape[0] - 1)]))  # WᵀW = R⁻¹, as _problem.weighting
+            N, dt = d.Z.shape[0], float(d.h)
+            sources.append(noise_responses(F, H, W, dt, N))
+            lags.append(int(max(1, min(round(MODEL_NOISE_LAG_S / dt), N - 1))))
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    if not all(np.all(np.isfinite(g)) for src in sources for g in src):
+        return None
+    return sources, lags
 
 
 def _final_status(records, final, singular, on_bounds):

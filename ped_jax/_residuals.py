@@ -9,8 +9,11 @@ autocorrelation; :func:`coloured_information` forms its middle matrix.
 
 That middle matrix is formed from the residuals at the estimate, and the estimate
 has absorbed the part of the noise that looks like the model's sensitivities,
-which is the part the bracket weighs.  :func:`projection_corrected` adds that part
-back in expectation (issue 28).
+which is the part the bracket weighs.  Where the noise is the model's response to
+process noise (turbulence), :func:`model_noise_information` fits that response's
+intensities to the residuals and forms the bracket from the model (issue 28);
+elsewhere :func:`projection_corrected` adds the absorbed part back in expectation in
+the all-lags sense.
 """
 
 from __future__ import annotations
@@ -134,6 +137,176 @@ def projection_corrected(B, J, shapes, cov):
     if w.min() < -1e-9 * max(abs(w).max(), 1e-300):
         return B
     return Bc
+
+
+MODEL_NOISE_LAG_S = 1.0  # the residual autocovariances fitted by model_noise_information: lags up to this
+MODEL_NOISE_MISFIT = 0.4  # above this relative misfit of that fit the noise is not the model's: the fallback
+MODEL_NOISE_HIGH_PASS_S = 1.0  # the corner of the high-passed process-noise sources (0.3 and 3 s do as well)
+
+
+def noise_responses(F, H, W, dt: float, N: int):
+    """The noise sources of :func:`model_noise_information` for one maneuver: (g, O, P).
+
+    ``g`` (2 nx + ny, N, ny): the weighted output responses.  Source j < nx is unit white
+    process noise on state j of x' = F x (+ w), discretised exactly (Φ = e^{F dt}, one step's
+    noise ~ √dt): its response at lag u ≥ 1 is √dt O(u − 1) eⱼ, O(t) = W H Φᵗ (``W`` the
+    residual weighting, WᵀW = R⁻¹).  Source nx + c is white noise on weighted output c (lag 0
+    only); together those make any white output noise, R included.  Source nx + ny + j is
+    source j high-passed (τs/(τs + 1), τ = :data:`MODEL_NOISE_HIGH_PASS_S`): process noise
+    with little power at low frequency, as a gust gives in air-relative states (the
+    derivative of the wind enters the equations, and the vane sees the wind).
+    ``O`` (N, ny, nx): O(t), the free response to an initial state.
+    ``P`` (nx, nx, nx): Pⱼ = dt Σ_{u<N} Φᵘ eⱼ eⱼᵀ Φᵘᵀ, the state covariance that source j built
+    up before the record (a noise that started N samples earlier).
+    Φᵘ is built in blocks of ~√N (two short loops).
+    """
+    import scipy.signal  # noqa: PLC0415 - a dependency of jax, loaded only here (not at import)
+
+    F, H, W = (np.asarray(a, dtype=np.float64) for a in (F, H, W))
+    nx, ny = F.shape[0], W.shape[0]
+    Phi = _expm(F * dt)
+    b = max(1, int(math.ceil(math.sqrt(N))))
+    head = np.empty((b, nx, nx))
+    head[0] = np.eye(nx)
+    for u in range(1, b):
+        head[u] = head[u - 1] @ Phi
+    step, blocks, M = head[-1] @ Phi, [], np.eye(nx)
+    for _ in range(-(-N // b)):
+        blocks.append(head @ M)
+        M = M @ step
+    powers = np.concatenate(blocks)[:N]  # Φᵘ, u < N
+    O = (W @ H) @ powers
+    g = np.zeros((2 * nx + ny, N, ny))
+    g[:nx, 1:] = math.sqrt(dt) * O[:-1].transpose(2, 0, 1)
+    g[nx + np.arange(ny), 0, np.arange(ny)] = 1.0
+    c = math.exp(-dt / MODEL_NOISE_HIGH_PASS_S)  # g − its first-order low-pass (unit gain at ω = 0)
+    g[nx + ny:] = g[:nx] - scipy.signal.lfilter([1.0 - c], [1.0, -c], g[:nx], axis=1)
+    P = dt * np.einsum("uaj,ubj->jab", powers, powers)
+    return g, O, P
+
+
+def _expm(A):
+    """e^A by scaling and squaring of a Taylor series (A small: F dt)."""
+    s = max(0, int(math.ceil(math.log2(max(np.abs(A).sum(axis=1).max(), 1e-300)))) + 1)
+    A = A / 2.0 ** s
+    E, term = np.eye(A.shape[0]), np.eye(A.shape[0])
+    for k in range(1, 14):
+        term = term @ A / k
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+def model_noise_information(J, r, shapes, cov, sources, max_lags):
+    """The middle matrix B = Jᵀ Σ J for output noise that is the model's response to process
+    noise plus white output noise, Σ = Σⱼ qⱼ Σⱼ, the intensities qⱼ ≥ 0 fitted to the residuals'
+    autocovariances with the part of the noise the estimate absorbed accounted for (issue 28).
+
+    ``J``, ``r``, ``shapes`` as in :func:`coloured_information`, ``cov`` = M⁻¹; ``sources`` per
+    maneuver: its :func:`noise_responses`; ``max_lags`` per maneuver: the lags fitted, k = 0 … K.
+    Returns (B, misfit), misfit = ‖A q − b‖/‖b‖ of the fit below; (None, inf) where it fails.
+
+    Why.  Under turbulence the estimate absorbs most of the noise (three quarters of its energy
+    for the side gust of tests/test_coloured_bounds.py), and the absorbed part, v's component
+    along the sensitivities, is what the sandwich weighs.  The residuals cannot show it; the
+    model's dynamics can: they say how a disturbance of the states shows in the outputs, hence
+    how much of it looks like the sensitivities.
+
+    Derivation.  To first order r̂ = (I − P) v, P = J M⁻¹ Jᵀ, v the weighted noise.  A stationary
+    source j with response gⱼ has lag covariances Rⱼ(d) = Σ_u gⱼ(u + d) gⱼ(u)ᵀ (block Toeplitz Σⱼ);
+    the autocovariance sums m(k)_ab = Σ_{t<N−k} r̂_{t+k,a} r̂_{t,b} then have, with S_k that
+    selector, the expectation
+
+        E m(k) = tr S_k Σ − tr S_k PΣ − tr S_k ΣP + tr S_k PΣP,
+
+    linear in q, each term a correlation formed in Fourier space (zero-padded to L ≥ 2N, so the
+    Toeplitz products are exact): tr S_k Σ = (N − k) R(k); tr S_k PΣP = Σ_t J_{t+k,a}·(J Z)_{t,b},
+    Z = M⁻¹ Yⱼ M⁻¹, Yⱼ = Jᵀ Σⱼ J = (1/L) Σ_ω Re (Ĵᴴ ĝⱼ)(ĝⱼᴴ Ĵ) (exact); tr S_k PΣ = Σ_d Σ_c
+    R(d)_cb Ξ(k − d)_ac, Ξ(e) = Σ_s J_{s+e}·(J M⁻¹)_s, the spectrum Ξ̂ S (ΣP: its transpose).  That
+    last one counts the terms of t ∈ [−k, 0) as well: an O(k/N) error of the absorbed part (a
+    few % at K/N = 1/30), which saves an FFT of Σⱼ J per source.  A source that starts with the
+    record (from rest; a gust that begins at t = 0) is Σⱼ minus the part built up before,
+    O Pⱼ Oᵀ (:func:`noise_responses`), of rank nx: its residual part is ρ Pⱼ ρᵀ, ρ = (I − P) O;
+    both versions are columns, so the fit chooses.  The fit is non-negative least squares of the
+    observed autocovariances m(k)/(N − k) on those columns, and B = Σⱼ qⱼ Yⱼ.
+
+    Where the noise is such a response B is about unbiased (tests/test_coloured_bounds.py).
+    Where it is not (colour added to the outputs, as an AR(1) sensor noise) the columns miss
+    the residuals: the misfit tells, and the caller keeps :func:`projection_corrected`.  White
+    residuals also keep it: NNLS would keep the positive part of their sampling noise in q.
+    """
+    import scipy.optimize  # noqa: PLC0415 - a dependency of jax, loaded only here (not at import)
+
+    J, r, cov = np.asarray(J), np.asarray(r), np.asarray(cov)
+    n, start = J.shape[1], 0
+    rows, obs, Ys = [], [], None
+    for (N, ny), src, K in zip(shapes, sources, max_lags):
+        Jm = J[start:start + N * ny].reshape(N, ny, n)
+        rm = r[start:start + N * ny].reshape(N, ny)
+        start += N * ny
+        cols, Y = _noise_terms(Jm, rm, cov, src, int(K))
+        rows.append(cols[0])
+        obs.append(cols[1])
+        Ys = Y if Ys is None else Ys + Y
+    A, b = np.concatenate(rows), np.concatenate(obs)
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))) or not np.any(b):
+        return None, math.inf
+    scale = np.sqrt((A ** 2).sum(axis=0))
+    scale[scale == 0] = 1.0
+    try:
+        q = scipy.optimize.nnls(A / scale, b)[0] / scale
+    except (RuntimeError, ValueError):
+        return None, math.inf
+    misfit = float(np.linalg.norm(A @ q - b) / np.linalg.norm(b))
+    B = np.einsum("j,jkl->kl", q, Ys)
+    if not (np.all(np.isfinite(B)) and np.all(np.diag(B) > 0)):
+        return None, math.inf
+    return 0.5 * (B + B.T), misfit
+
+
+def _noise_terms(J, r, cov, sources, K):
+    """One maneuver's rows of the fit of :func:`model_noise_information`: ((rows, sources) columns,
+    observed autocovariances (rows,)) and the sources' Yⱼ = Jᵀ Σⱼ J, (sources, n, n); the
+    sources are those of ``g`` (stationary), then the first nx of them from rest."""
+    N, ny, n = J.shape
+    g, O, Pj = sources
+    L = _fft_length(2 * N)
+    wf = np.full(L // 2 + 1, 2.0)
+    wf[0] = 1.0
+    if L % 2 == 0:
+        wf[-1] = 1.0
+    Jh = np.fft.rfft(J, n=L, axis=0)  # (F, ny, n)
+    JhH = np.conj(Jh).transpose(0, 2, 1)
+    Xi = Jh @ cov @ JhH  # Ξ̂ = Ĵ M⁻¹ Ĵᴴ, (F, ny, ny)
+    rh = np.fft.rfft(r, n=L, axis=0)
+    lag = np.arange(K + 1)
+    m = np.fft.irfft(rh[:, :, None] * np.conj(rh)[:, None, :], n=L, axis=0)[:K + 1]
+    gh = np.fft.rfft(g, n=L, axis=1).transpose(1, 2, 0)  # ĝ (F, ny, sources): batches over F only (fast)
+    a = JhH @ gh  # Ĵᴴ ĝ, (F, n, sources)
+    aT = a.transpose(2, 1, 0)
+    Y = np.real(aT @ (wf[:, None] * np.conj(aT).transpose(0, 2, 1))) / L  # (sources, n, n)
+    ns = Y.shape[0]
+    Z = (cov @ Y @ cov).transpose(1, 0, 2).reshape(n, ns * n)
+    PSP = ((Jh.reshape(-1, n) @ Z).reshape(-1, ny * ns, n) @ JhH).reshape(-1, ny, ns, ny)  # Ĵ Zⱼ Ĵᴴ
+    S = gh.transpose(0, 2, 1)[..., :, None] * np.conj(gh).transpose(0, 2, 1)[..., None, :]  # ĝ ĝᴴ (F, sources, ny, ny): DFT of Rⱼ(d)
+    XiS = (Xi @ gh).transpose(0, 2, 1)[..., :, None] * np.conj(gh).transpose(0, 2, 1)[..., None, :]  # Ξ̂ ĝ ĝᴴ
+    # tr S_k PΣP − tr S_k PΣ − tr S_k ΣP; the last is the conjugate transpose of the middle (S, Ξ̂ Hermitian)
+    absorbed = PSP.transpose(0, 2, 1, 3) - XiS - np.conj(XiS).transpose(0, 1, 3, 2)
+    S, absorbed = S.transpose(1, 0, 2, 3), absorbed.transpose(1, 0, 2, 3)  # (sources, F, ny, ny)
+    E = np.fft.irfft(absorbed, n=L, axis=1)[:, :K + 1]  # (sources, K + 1, ny, ny)
+    E += (N - lag)[:, None, None] * np.fft.irfft(S, n=L, axis=1)[:, :K + 1]  # tr S_k Σ = (N − k) R(k)
+    # The same process noise started at the record's first sample (from rest): Σ minus the part
+    # built up before, O Pⱼ Oᵀ, of rank nx: its residual part is ρ Pⱼ ρᵀ, ρ = (I − P) O.
+    JO = np.einsum("tyk,tyx->kx", J, O)
+    rho = O - (J.reshape(N * ny, n) @ (cov @ JO)).reshape(N, ny, -1)
+    rh_ = np.fft.rfft(rho, n=L, axis=0)
+    pre = np.fft.irfft(rh_ @ Pj[:, None] @ np.conj(rh_).transpose(0, 2, 1), n=L, axis=1)[:, :K + 1]
+    nx = Pj.shape[0]
+    E = np.concatenate([E, E[:nx] - pre])
+    Y = np.concatenate([Y, Y[:nx] - JO @ Pj @ JO.T])
+    w = 1.0 / (N - lag)[:, None, None]
+    return ((E * w).reshape(E.shape[0], -1).T, (m * w).ravel()), Y
 
 
 def sandwich(cov, B):
