@@ -74,6 +74,7 @@ def to_result(setup, out, data) -> EstimationResult:
         std=dict(zip(problem.free, std[:n_model].tolist())),
         rel_std_pct=dict(zip(problem.free, rel[:n_model].tolist())),
         maneuver_free=problem.maneuver_free, maneuver_params=maneuver_params, maneuver_std=maneuver_std,
+        maneuver_start={m: {n: float(v) for n, v in vals.items()} for m, vals in setup.maneuver_values.items()},
         correlation=corr, information=Mfi, R=R if problem.R_per_maneuver else R[0], outputs=model.outputs,
         maneuvers=tuple(m.name for m in setup.maneuvers), residuals=tuple(e),
         model_outputs=tuple(yhat), iterations=int(history.iteration[-1]) if len(history) else 0,
@@ -99,6 +100,8 @@ def _history(setup, out) -> History:
         cost=np.asarray(h.cost[:rows]), det_R=np.asarray(h.det_R[:rows]),
         step_norm=np.asarray(h.step_norm[:rows]),
         params={n: np.asarray(h.theta[:rows, i]) for i, n in enumerate(setup.problem.free)},
+        maneuver_params={n: np.asarray(h.theta[:rows, len(setup.problem.free) + i])
+                         for i, n in enumerate(setup.problem.maneuver_free)},
     )
 
 
