@@ -160,11 +160,12 @@ def noise_responses(F, H, W, dt: float, N: int):
     up before the record (a noise that started N samples earlier).
     Φᵘ is built in blocks of ~√N (two short loops).
     """
-    import scipy.signal  # noqa: PLC0415 - a dependency of jax, loaded only here (not at import)
+    # scipy.linalg: loaded with the scipy.optimize of the fit anyway (not at import)
+    import scipy.linalg  # noqa: PLC0415
 
     F, H, W = (np.asarray(a, dtype=np.float64) for a in (F, H, W))
     nx, ny = F.shape[0], W.shape[0]
-    Phi = _expm(F * dt)
+    Phi = scipy.linalg.expm(F * dt)
     b = max(1, int(math.ceil(math.sqrt(N))))
     head = np.empty((b, nx, nx))
     head[0] = np.eye(nx)
@@ -180,22 +181,18 @@ def noise_responses(F, H, W, dt: float, N: int):
     g[:nx, 1:] = math.sqrt(dt) * O[:-1].transpose(2, 0, 1)
     g[nx + np.arange(ny), 0, np.arange(ny)] = 1.0
     c = math.exp(-dt / MODEL_NOISE_HIGH_PASS_S)  # g − its first-order low-pass (unit gain at ω = 0)
-    g[nx + ny:] = g[:nx] - scipy.signal.lfilter([1.0 - c], [1.0, -c], g[:nx], axis=1)
+    g[nx + ny:] = g[:nx] - _one_pole(g[:nx], c)
     P = dt * np.einsum("uaj,ubj->jab", powers, powers)
     return g, O, P
 
 
-def _expm(A):
-    """e^A by scaling and squaring of a Taylor series (A small: F dt)."""
-    s = max(0, int(math.ceil(math.log2(max(np.abs(A).sum(axis=1).max(), 1e-300)))) + 1)
-    A = A / 2.0 ** s
-    E, term = np.eye(A.shape[0]), np.eye(A.shape[0])
-    for k in range(1, 14):
-        term = term @ A / k
-        E = E + term
-    for _ in range(s):
-        E = E @ E
-    return E
+def _one_pole(x, c: float):
+    """y[n] = c y[n-1] + (1 - c) x[n] along axis 1 (from rest): the convolution with its impulse
+    response (1 - c) cᵏ, by FFT (scipy.signal's lfilter: a 1.3 s import for this one filter)."""
+    N = x.shape[1]
+    L = _fft_length(2 * N - 1)  # the circular convolution is the linear one
+    h = np.fft.rfft((1.0 - c) * c ** np.arange(N), n=L)
+    return np.fft.irfft(np.fft.rfft(x, n=L, axis=1) * h[:, None], n=L, axis=1)[:, :N]
 
 
 def model_noise_information(J, r, shapes, cov, sources, max_lags):
