@@ -46,8 +46,9 @@ def coloured_information(J, r, shapes):
     R̂(k) = (1/N) Σ_t e_{t+k} e_tᵀ, k = i - j, over all lags.  With W the weighting
     (WᵀW = R⁻¹), Jᵢ = W Sᵢ and rᵢ = W eᵢ the bracket is Σ_i Σ_j Jᵢᵀ R̂_r(i-j) Jⱼ, R̂_r
     the autocorrelation of r.  That double sum is a quadratic form in a Toeplitz
-    matrix; zero-padded to L ≥ 2N samples it is circulant and diagonal in
-    Fourier space: with ĝ(ω) = Ĵ(ω)ᴴ r̂(ω) (an n-vector per frequency),
+    matrix; zero-padded to L ≥ 2N samples (the least with no prime factor above 5)
+    it is circulant and diagonal in Fourier space: with ĝ(ω) = Ĵ(ω)ᴴ r̂(ω) (an
+    n-vector per frequency),
     B = (1/(N L)) Σ_ω Re ĝ(ω) ĝ(ω)ᴴ: O(n N log N) instead of O(n² N²).
 
     It runs once per estimation, after the iterations, on the host (NumPy).
@@ -60,13 +61,16 @@ def coloured_information(J, r, shapes):
         Jm = J[start:start + size].reshape(N, ny, n)
         rm = r[start:start + size].reshape(N, ny)
         start += size
-        L = 1 << int(math.ceil(math.log2(2 * N)))
+        L = _fft_length(2 * N)
         Jh = np.fft.rfft(Jm, n=L, axis=0)  # (F, ny, n)
         rh = np.fft.rfft(rm, n=L, axis=0)  # (F, ny)
         g = np.einsum("fyk,fy->fk", np.conj(Jh), rh)
-        # rfft keeps the non-negative frequencies: the others are conjugates (weight 2).
+        # rfft keeps the non-negative frequencies: the others are conjugates (weight 2), but
+        # for zero and, where L is even, the Nyquist frequency
         w = np.full(Jh.shape[0], 2.0)
-        w[0] = w[-1] = 1.0
+        w[0] = 1.0
+        if L % 2 == 0:
+            w[-1] = 1.0
         out = out + np.real(np.einsum("f,fk,fl->kl", w, g, np.conj(g))) / (N * L)
     return out
 
@@ -388,7 +392,7 @@ def autocorrelation(residuals, max_lag: int) -> np.ndarray:
     for e in residuals:
         e = np.asarray(e, dtype=np.float64)
         N = e.shape[0]
-        L = 1 << int(math.ceil(math.log2(2 * N)))
+        L = _fft_length(2 * N)
         spec = np.fft.rfft(e, n=L, axis=0)
         acov = np.fft.irfft(spec * np.conj(spec), n=L, axis=0)[:max_lag + 1]
         acc[:min(max_lag + 1, N)] += acov[:min(max_lag + 1, N)]
