@@ -9,7 +9,8 @@ from ._per_maneuver import qualified
 from ._problem import describe_divergence, split_qualified
 from ._model import LinearModel
 from ._residuals import (MODEL_NOISE_LAG_S, MODEL_NOISE_MISFIT, coloured_information, covariance, diagnose,
-                         model_noise_information, noise_responses, projection_corrected, sandwich)
+                         jacobian_spectra, model_noise_information, noise_responses, projection_corrected,
+                         sandwich)
 from ._results import EstimationResult, History, StageRecord
 from ._simulate import name_divergence
 from ._status import DIVERGED, SKIPPED, Status
@@ -48,8 +49,9 @@ def to_result(setup, out, data) -> EstimationResult:
         # white residuals keep the all-lags correction (≈ M⁻¹): a fit of process noise to them
         # would only add its non-negative part of their sampling noise
         noise = _noise_model(setup, out, data, final, params, maneuver_params) if diagnostics.coloured else None
-        cov, cov_c = _bounds(free, Mfi, coloured_information(J, out.r, shapes), removed, J, shapes,
-                             noise and (out.r, *noise))
+        spectra = jacobian_spectra(J, shapes)
+        cov, cov_c = _bounds(free, Mfi, coloured_information(J, out.r, shapes, spectra), removed, J, shapes,
+                             noise and (out.r, *noise), spectra)
     else:
         cov = cov_c = np.full((nf, nf), np.nan)
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
@@ -172,7 +174,7 @@ def _on_bounds(free, theta, lo, hi) -> dict[str, str]:
     return out
 
 
-def _bounds(free, M, B, removed, J=None, shapes=None, noise=None):
+def _bounds(free, M, B, removed, J=None, shapes=None, noise=None, spectra=None):
     """The classical CR covariance M⁻¹ and the coloured-residual one M⁻¹ B M⁻¹.
 
     Parameters in ``removed`` get NaN rows and columns; the others' bounds are
@@ -183,7 +185,8 @@ def _bounds(free, M, B, removed, J=None, shapes=None, noise=None):
     misses the residuals (misfit above ``MODEL_NOISE_MISFIT``), B (the residuals'
     :func:`coloured_information`) gets back the noise the estimate absorbed in the
     all-lags sense (:func:`ped_jax._residuals.projection_corrected`), given the weighted
-    Jacobian ``J`` and the maneuvers' ``shapes``; both over the kept parameters.
+    Jacobian ``J`` and the maneuvers' ``shapes``; both over the kept parameters
+    (``spectra``: ``J``'s :func:`ped_jax._residuals.jacobian_spectra`, all parameters).
     """
     nf = len(free)
     keep = np.flatnonzero(~np.isin(np.array(free), list(removed))) if removed else np.arange(nf)
@@ -196,7 +199,8 @@ def _bounds(free, M, B, removed, J=None, shapes=None, noise=None):
             Bk, misfit = model_noise_information(np.asarray(J)[:, keep], noise[0], shapes, cov[k], *noise[1:])
             Bk = Bk if Bk is not None and misfit <= MODEL_NOISE_MISFIT else None
         if Bk is None:
-            Bk = B[k] if J is None else projection_corrected(B[k], np.asarray(J)[:, keep], shapes, cov[k])
+            kept = None if spectra is None else [(L, Jh[:, keep]) for L, Jh in spectra]
+            Bk = B[k] if J is None else projection_corrected(B[k], np.asarray(J)[:, keep], shapes, cov[k], kept)
         cov_c[k] = sandwich(cov[k], Bk)
     return cov, cov_c
 

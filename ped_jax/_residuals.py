@@ -27,12 +27,13 @@ WHITENESS_LAG_S = 1.0  # the residual autocorrelation is reported up to this lag
 WHITE_LEVEL = 1.96  # the ±1.96/√N band of a white sequence's autocorrelation (95 %)
 
 
-def coloured_information(J, r, shapes):
+def coloured_information(J, r, shapes, spectra=None):
     """The middle matrix B of the coloured-residual covariance, summed over maneuvers.
 
     ``J`` (n_res, n) is the weighted Jacobian dr/dθ and ``r`` (n_res,) the weighted
     residuals, both as :func:`ped_jax._problem.weighted` lays them out: maneuver
-    after maneuver, each (N_m, ny) raveled; ``shapes`` the (N_m, ny) of each.
+    after maneuver, each (N_m, ny) raveled; ``shapes`` the (N_m, ny) of each;
+    ``spectra`` their :func:`jacobian_spectra`, if already made.
 
     Derivation.  Near the estimate θ̂ the ML normal equations give
     θ̂ - θ = M⁻¹ Σ_i Sᵢᵀ R⁻¹ vᵢ, with Sᵢ = ∂yᵢ/∂θ the output sensitivities, vᵢ the
@@ -54,40 +55,44 @@ def coloured_information(J, r, shapes):
     It runs once per estimation, after the iterations, on the host (NumPy).
     """
     J, r = np.asarray(J), np.asarray(r)
-    out, start = np.zeros((J.shape[1], J.shape[1])), 0
     n = J.shape[1]
-    for N, ny in shapes:
-        size = N * ny
-        Jm = J[start:start + size].reshape(N, ny, n)
-        rm = r[start:start + size].reshape(N, ny)
-        start += size
-        L = _fft_length(2 * N)
-        Jh = np.fft.rfft(Jm, n=L, axis=0)  # (F, ny, n)
-        rh = np.fft.rfft(rm, n=L, axis=0)  # (F, ny)
-        g = np.einsum("fyk,fy->fk", np.conj(Jh), rh)
+    out, start = np.zeros((n, n)), 0
+    for (N, ny), (L, Jh) in zip(shapes, spectra if spectra is not None else jacobian_spectra(J, shapes)):
+        rh = np.fft.rfft(r[start:start + N * ny].reshape(N, ny), n=L, axis=0).T  # (ny, F)
+        start += N * ny
+        g = np.einsum("ykf,yf->kf", np.conj(Jh), rh)
         # rfft keeps the non-negative frequencies: the others are conjugates (weight 2), but
         # for zero and, where L is even, the Nyquist frequency
-        w = np.full(Jh.shape[0], 2.0)
+        w = np.full(Jh.shape[-1], 2.0)
         w[0] = 1.0
         if L % 2 == 0:
             w[-1] = 1.0
-        out = out + np.real(np.einsum("f,fk,fl->kl", w, g, np.conj(g))) / (N * L)
+        out = out + np.real(np.einsum("f,kf,lf->kl", w, g, np.conj(g))) / (N * L)
+    return out
+
+
+def jacobian_spectra(J, shapes) -> list:
+    """Per maneuver (L, Ĵ): the weighted Jacobian's DFT along time, Ĵ (ny, n, L//2 + 1), zero-padded
+    to L ≥ 2N (the least with no prime factor above 5), for :func:`coloured_information` and
+    :func:`shift_products` (computed once for both; time last: contiguous FFTs)."""
+    J = np.asarray(J)
+    n, out, start = J.shape[1], [], 0
+    for N, ny in shapes:
+        L = _fft_length(2 * N)
+        out.append((L, np.fft.rfft(J[start:start + N * ny].reshape(N, ny, n).transpose(1, 2, 0), n=L, axis=-1)))
+        start += N * ny
     return out
 
 
 PROJECTION_MAX_PARAMETERS = 48  # above this many bounded parameters the (n², n²) correction is skipped
 
 
-def shift_products(J, shapes):
+def shift_products(J, shapes, spectra=None):
     """Per maneuver, D(s) = Σ_i Jᵢᵀ J_{i+s} for every shift s = -(N-1) … N-1, as one (Σ(2N-1), n, n) array
-    with each maneuver's shifts scaled by 1/√N (so that Σ_s D(s) C D(s)ᵀ carries the 1/N of R̂)."""
-    J = np.asarray(J)
-    n, out, start = J.shape[1], [], 0
-    for N, ny in shapes:
-        Jm = J[start:start + N * ny].reshape(N, ny, n).transpose(1, 2, 0)  # time last: contiguous FFTs
-        start += N * ny
-        L = _fft_length(2 * N - 1)  # >= 2N - 1: the circular correlation is the linear one
-        Jh = np.fft.rfft(Jm, n=L, axis=-1)
+    with each maneuver's shifts scaled by 1/√N (so that Σ_s D(s) C D(s)ᵀ carries the 1/N of R̂).
+    ``spectra``: :func:`jacobian_spectra` of ``J`` (L ≥ 2N - 1: the circular correlation is the linear one)."""
+    out = []
+    for (N, _), (L, Jh) in zip(shapes, spectra if spectra is not None else jacobian_spectra(J, shapes)):
         D = np.fft.irfft(np.einsum("yaf,ybf->abf", np.conj(Jh), Jh, optimize=True), n=L, axis=-1)  # shift s at index s mod L
         out.append(np.concatenate([D[..., L - N + 1:], D[..., :N]], axis=-1).transpose(2, 0, 1) / math.sqrt(N))
     return np.concatenate(out)
@@ -105,7 +110,7 @@ def _fft_length(k: int) -> int:
         k += 1
 
 
-def projection_corrected(B, J, shapes, cov):
+def projection_corrected(B, J, shapes, cov, spectra=None):
     """The coloured middle matrix with the part of the noise that the estimate absorbed put back.
 
     Near the estimate the residuals are r̂ = r − J δ, δ = θ̂ − θ (to first order), and
@@ -121,13 +126,13 @@ def projection_corrected(B, J, shapes, cov):
     ``cov`` is M⁻¹ (of the same parameters as ``J``'s columns).  Where the solution is
     not positive semi-definite (𝓛 M⁻¹·M⁻¹ has a spectral radius ≥ 1: the residuals
     cannot tell the noise's size) or n > :data:`PROJECTION_MAX_PARAMETERS`, ``B`` is
-    returned unchanged.
+    returned unchanged.  ``spectra``: :func:`jacobian_spectra` of ``J``, if already made.
     """
     B, cov = np.asarray(B, dtype=np.float64), np.asarray(cov, dtype=np.float64)
     n = B.shape[0]
     if n == 0 or n > PROJECTION_MAX_PARAMETERS or not (np.all(np.isfinite(B)) and np.all(np.isfinite(cov))):
         return B
-    D = shift_products(J, shapes)
+    D = shift_products(J, shapes, spectra)
     D2 = D.reshape(D.shape[0], n * n)
     # Σ_s D[a,b] D[c,d] -> the operator on row-major vec C: vec(D C Dᵀ)[(a,c)] = Σ_(b,d) D[a,b] D[c,d] C[b,d]
     op = (D2.T @ D2).reshape(n, n, n, n).transpose(0, 2, 1, 3).reshape(n * n, n * n)
