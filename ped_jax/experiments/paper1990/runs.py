@@ -42,7 +42,7 @@ class Truth:
 def truth(seed: int = 0) -> Truth:
     """Fly the 3211, linearise the data set at trim, build the two estimation models."""
     # The open-loop eigenvalues need the trim only: their program compiles in a second thread
-    # while the 3211 is flown (XLA's compile releases the GIL; 1.3 s off the demo's start).
+    # while the 3211 is flown (XLA's compile releases the GIL; the truth took 4.1 s, now 3.55 s, cold).
     tp = ac.trim()  # the trim simulate_3211 flies from (its program then runs again in microseconds)
     with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="ped_jax demo trim") as pool:
         eig = pool.submit(ac.open_loop_eigenvalues, tp)
