@@ -470,13 +470,19 @@ _ZIP_SIGNATURES = (b"PK\x03\x04", b"PK\x05\x06")  # what np.load opens as an .np
 _NPY_MAGIC = b"\x93NUMPY"
 
 
-def _open_npz(path, source: str):
-    """The archive, or an error saying what the file is instead (NumPy would try it as a pickle)."""
+def read_head(path, source: str, size: int) -> bytes:
+    """The first ``size`` bytes of a data file, to tell what it is; a missing, folder or unreadable
+    file is an error naming it."""
     try:
         with open(os.fspath(path), "rb") as f:
-            head = f.read(4096)
+            return f.read(size)
     except OSError as err:
         raise _missing(err, source) or ValueError(f"{source}: cannot be read ({err.strerror or err})") from None
+
+
+def _open_npz(path, source: str):
+    """The archive, or an error saying what the file is instead (NumPy would try it as a pickle)."""
+    head = read_head(path, source, 4096)
     if not head.startswith(_ZIP_SIGNATURES):
         raise ValueError(f"{source}: {_not_npz(head)}")
     try:

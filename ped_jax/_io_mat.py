@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ._derived import Columns, Derived, compute, derived_map
-from ._io import _build, _check_names, _missing, _sample_row, _source, _units
+from ._io import _build, _check_names, _sample_row, _source, _units, read_head
 from ._maneuver import Maneuver
 
 __all__ = ["load_mat"]
@@ -160,11 +160,7 @@ def _kind(a: np.ndarray) -> str:
 
 def _read_variables(path, source: str) -> dict[str, np.ndarray]:
     """The file's variables by name (MATLAB's own ``__header__`` entries left out)."""
-    try:
-        with open(os.fspath(path), "rb") as f:
-            head = f.read(1024)
-    except OSError as err:
-        raise _missing(err, source) or ValueError(f"{source}: cannot be read ({err.strerror or err})") from None
+    head = read_head(path, source, 1024)
     if not head:
         raise ValueError(f"{source}: is empty, not a MATLAB .mat file")
     if head[512:520] == _HDF5_SIGNATURE or head[:8] == _HDF5_SIGNATURE:
