@@ -61,13 +61,7 @@ def coloured_information(J, r, shapes, spectra=None):
         rh = np.fft.rfft(r[start:start + N * ny].reshape(N, ny), n=L, axis=0).T  # (ny, F)
         start += N * ny
         g = np.einsum("ykf,yf->kf", np.conj(Jh), rh)
-        # rfft keeps the non-negative frequencies: the others are conjugates (weight 2), but
-        # for zero and, where L is even, the Nyquist frequency
-        w = np.full(Jh.shape[-1], 2.0)
-        w[0] = 1.0
-        if L % 2 == 0:
-            w[-1] = 1.0
-        out = out + np.real(np.einsum("f,kf,lf->kl", w, g, np.conj(g))) / (N * L)
+        out = out + np.real(np.einsum("f,kf,lf->kl", _rfft_weights(L), g, np.conj(g))) / (N * L)
     return out
 
 
@@ -96,6 +90,16 @@ def shift_products(J, shapes, spectra=None):
         D = np.fft.irfft(np.einsum("yaf,ybf->abf", np.conj(Jh), Jh, optimize=True), n=L, axis=-1)  # shift s at index s mod L
         out.append(np.concatenate([D[..., L - N + 1:], D[..., :N]], axis=-1).transpose(2, 0, 1) / math.sqrt(N))
     return np.concatenate(out)
+
+
+def _rfft_weights(L: int) -> np.ndarray:
+    """The weight of each rfft bin of a length-L real sequence in a sum over all L frequencies:
+    the negative ones are conjugates (weight 2), but for zero and, where L is even, Nyquist."""
+    w = np.full(L // 2 + 1, 2.0)
+    w[0] = 1.0
+    if L % 2 == 0:
+        w[-1] = 1.0
+    return w
 
 
 def _fft_length(k: int) -> int:
@@ -278,10 +282,7 @@ def _noise_terms(J, r, cov, sources, K):
     N, ny, n = J.shape
     g, O, Pj = sources
     L = _fft_length(2 * N)
-    wf = np.full(L // 2 + 1, 2.0)
-    wf[0] = 1.0
-    if L % 2 == 0:
-        wf[-1] = 1.0
+    wf = _rfft_weights(L)
     Jh = np.fft.rfft(J, n=L, axis=0)  # (F, ny, n)
     JhH = np.conj(Jh).transpose(0, 2, 1)
     Xi = Jh @ cov @ JhH  # Ξ̂ = Ĵ M⁻¹ Ĵᴴ, (F, ny, ny)
