@@ -214,7 +214,7 @@ class Model(eqx.Module):
     def _check_shapes(self) -> None:
         nx, nu, ny = len(self.states), len(self.inputs), len(self.outputs)
         # A model rebuilt with the same equations and names passed this check before: its two
-        # traces (1.5 ms, a third of a rebuilt model's set-up) are skipped.  Keyed by the
+        # traces (1.0 of the HFB-320 model's 2.1 ms construction, measured) are skipped.  Keyed by the
         # functions' fingerprint, never the user's key: the key does not vouch for the shapes.
         seen = (fingerprint((self.state_fn, self.output_fn)), self.states, self.inputs, self.outputs,
                 tuple(self.parameters))
