@@ -170,7 +170,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--M", type=int, default=None)
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--devices", type=int, default=0, help="also run the rounds on this many forced CPU devices "
-                    "(0: not; on CPU they share the cores, see ped_jax._rounds.default_devices)")
+                    "(0: not; on CPU they share the cores, see ped_jax._batch._rounds.default_devices)")
     ap.add_argument("--processes", type=int, default=0, help="also run the rounds in this many JAX processes on "
                     "this host (jax.distributed, one CPU device each; 0: not)")
     ap.add_argument("--out", default=None)

@@ -32,6 +32,7 @@ from scipy.optimize import least_squares
 
 import models as BM
 import ped_jax as pj
+from ped_jax._model._coupling import resolve_coupling
 
 COUPLINGS = ("coupled", "q decoupled", "decoupled")
 MAX_ITERATIONS = 20
@@ -95,7 +96,7 @@ def numpy_simulate(f, g, p, U, Y, x0, h, groups):
 def scipy_oem(case, coupling_name, max_outer=20, rtol=1e-6):
     """Output error by scipy: least_squares (2-point FD Jacobian) with R relaxed between solves."""
     model, man = case["model"], case["maneuver"]
-    coupling = pj._coupling.resolve_coupling(coupling_name, model.states)
+    coupling = resolve_coupling(coupling_name, model.states)
     groups = [list(g) for g in coupling.groups]
     U = np.stack([man.inputs[c] for c in model.inputs], axis=1)
     Z = np.stack([man.outputs[c] for c in model.outputs], axis=1)

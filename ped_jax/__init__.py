@@ -28,30 +28,31 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-from ._cache import configure_default as _configure_cache, set_cache_dir  # noqa: E402
+from ._cache import configure_default as _configure_cache  # noqa: E402
+from ._cache import set_cache_dir  # noqa: E402
 
 _configure_cache()
 
-__version__ = "0.1.0"
-
 # The engine, eager; FilterInfo and the loaders too: ._results imports them (no SciPy, no pandas).
-from ._coupling import Coupling  # noqa: E402
-from ._equation_error import equation_error  # noqa: E402
-from ._estimate import estimate, estimate_batch  # noqa: E402
-from ._filter_info import FilterInfo  # noqa: E402
-from ._io import from_arrays, from_dataframe, load_ascii, load_csv, load_npz, save_csv, save_npz  # noqa: E402
-from ._io_mat import load_mat  # noqa: E402  (SciPy imported on the first call)
-from ._maneuver import Maneuver  # noqa: E402
-from ._modal import Mode, Modes, modes  # noqa: E402
-from ._model import LinearModel, Model, Parameter  # noqa: E402
-from ._residuals import ResidualDiagnostics  # noqa: E402
-from ._results import EstimationResult, History, StageRecord, Status  # noqa: E402
-from ._simulate import Simulation, simulate  # noqa: E402
+from ._batch._estimate_batch import estimate_batch  # noqa: E402
+from ._data._io import from_arrays, from_dataframe, load_ascii, load_csv, load_npz, save_csv, save_npz  # noqa: E402
+from ._data._maneuver import Maneuver  # noqa: E402
+from ._data._mat import load_mat  # noqa: E402  (SciPy imported on the first call)
+from ._model._coupling import Coupling  # noqa: E402
+from ._model._model import LinearModel, Model, Parameter  # noqa: E402
+from ._oem._equation_error import equation_error  # noqa: E402
+from ._oem._estimate import estimate  # noqa: E402
+from ._oem._simulate import Simulation, simulate  # noqa: E402
+from ._results._filter_info import FilterInfo  # noqa: E402
+from ._results._modal import Mode, Modes, modes  # noqa: E402
+from ._results._residuals import ResidualDiagnostics  # noqa: E402
+from ._results._results import EstimationResult, History, StageRecord, Status  # noqa: E402
+from ._version import __version__  # noqa: E402
 
 if TYPE_CHECKING:  # imported on first use, by __getattr__ below
     from . import examples, inputs, models, plot
-    from ._campaign import CampaignResult, CampaignRow, run_campaign
-    from ._fem import estimate_fem, estimate_fem_batch
+    from ._batch._campaign import CampaignResult, CampaignRow, run_campaign
+    from ._fem._estimate import estimate_fem, estimate_fem_batch
 
 __all__ = [
     "Coupling",
@@ -94,11 +95,11 @@ __all__ = [
 
 # name -> the module that defines it, imported on first access (PEP 562)
 _LAZY = {
-    "CampaignResult": "._campaign",
-    "CampaignRow": "._campaign",
-    "run_campaign": "._campaign",
-    "estimate_fem": "._fem",
-    "estimate_fem_batch": "._fem",
+    "CampaignResult": "._batch._campaign",
+    "CampaignRow": "._batch._campaign",
+    "run_campaign": "._batch._campaign",
+    "estimate_fem": "._fem._estimate",
+    "estimate_fem_batch": "._fem._estimate",
 }
 # submodules reachable as attributes without their own import statement
 _SUBMODULES = ("examples", "inputs", "models", "plot")

@@ -80,14 +80,14 @@ def main(argv=None) -> int:
 def _command(args) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(message)s", stream=sys.stdout)
     if args.command == "campaign":  # its progress is the bar on stderr, not a log line per iteration
-        from ._campaign import run_campaign_config
+        from ._batch._campaign import run_campaign_config
 
         return run_campaign_config(args.config, out=args.out, force=args.force, quiet=args.quiet)
     if not args.quiet:
         logging.getLogger("ped_jax").setLevel(logging.INFO)
     if args.command == "demo":
         if args.linear:
-            from ._demo_linear import run
+            from .experiments.linear_demo import run
 
             run()
             return 0
@@ -99,7 +99,7 @@ def _command(args) -> int:
 
         run(out_dir=args.out)
         return 0
-    from ._cli import run_config
+    from ._cli._cli import run_config
 
     return run_config(args.config, out=args.out, force=args.force)
 

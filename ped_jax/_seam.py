@@ -19,14 +19,16 @@ import dataclasses
 
 import jax.numpy as jnp
 
-from . import _fem_solve, _modal, _simulate, _solve
 from ._compile import release_near_map_limit
-from ._coupling import resolve_coupling
-from ._estimate import _Options, _setup, run_setup
-from ._hold import hold_trigonometry
-from ._integrate import integrate
-from ._jacobian import errors_and_jacobian_z
-from ._problem import param_dict, residuals, simulate_data, weighted, weighted_jacobian
+from ._fem import _solve as _fem_solve
+from ._model._coupling import resolve_coupling
+from ._model._hold import hold_trigonometry
+from ._model._integrate import integrate
+from ._oem import _simulate, _solve
+from ._oem._estimate import _Options, _setup, run_setup
+from ._oem._jacobian import errors_and_jacobian_z
+from ._oem._problem import param_dict, residuals, simulate_data, weighted, weighted_jacobian
+from ._results import _modal
 
 __all__ = ["Prepared", "bare_jacobian", "estimate_batch_rounds", "estimation_program", "fem_functions", "functions",
            "hold_trigonometry", "integrate", "prepare_problem", "release_near_map_limit", "trace_counts"]
@@ -74,7 +76,7 @@ class Prepared:
 
     def jacobian(self, coupling, z=None, W=None, jacobian: str | None = None, hold: bool = False):
         """Weighted residuals and their Jacobian in z, as the OEM iteration forms them
-        (``hold``: as a batch on CPU does, see :mod:`ped_jax._hold`)."""
+        (``hold``: as a batch on CPU does, see :mod:`ped_jax._model._hold`)."""
         problem = self._with(self.problem.jacobian if jacobian is None else jacobian)
         problem = dataclasses.replace(problem, hold_trigonometry=True) if hold else problem
         z = self.z0 if z is None else z
@@ -103,7 +105,7 @@ class Prepared:
         if jacobian == problem.jacobian:
             return problem
         if jacobian == "structured":
-            from ._structured import make_sparsity
+            from ._oem._structured import make_sparsity
             return dataclasses.replace(problem, jacobian="structured", sparsity=make_sparsity(problem, self.data))
         return dataclasses.replace(problem, jacobian="dense", sparsity=None)
 
@@ -177,8 +179,8 @@ def estimate_batch_rounds(model, maneuvers, *, batch_size=None, passes_per_round
     one round, every lane to the slowest member's end (plain vmap); ``devices`` overrides
     ``jax.devices()``; ``memory_bytes`` is read as each device's free memory instead of the
     measured one; ``on_result`` as for :func:`ped_jax.estimate_batch`."""
-    from ._estimate import batch_rounds
-    from ._rounds import PASSES_PER_ROUND, default_devices
+    from ._batch._estimate_batch import batch_rounds
+    from ._batch._rounds import PASSES_PER_ROUND, default_devices
 
     o = _options(kwargs)
     ppr = PASSES_PER_ROUND if passes_per_round == "default" else passes_per_round
@@ -193,7 +195,8 @@ def estimate_batch_rounds(model, maneuvers, *, batch_size=None, passes_per_round
 def _memory_reading(memory_bytes, seen: dict):
     """While the block runs, every device reads ``memory_bytes`` free (None: as measured) and
     ``seen["lane_bytes"]`` gets the bytes of a lane that the lane count is sized by."""
-    from . import _estimate, _rounds
+    from ._batch import _estimate_batch as _estimate
+    from ._batch import _rounds
 
     measured_free, measured_lanes = _rounds._free_memory, _estimate.memory_lanes
 
@@ -219,10 +222,10 @@ def fem_functions(model, maneuvers, start=None, fixed=(), *, process_noise=None,
     its gradient (Jᵀr of the scoring residuals), both in the solver's coordinates z,
     for cross-checks against finite differences.
     """
-    from ._estimate import _as_maneuvers
-    from ._fem import _setup
-    from ._fem_core import evaluate, information
-    from ._problem import prepare
+    from ._fem._core import evaluate, information
+    from ._fem._estimate import _setup
+    from ._oem._estimate import _as_maneuvers
+    from ._oem._problem import prepare
 
     ms = _as_maneuvers(maneuvers)
     su = _setup(model, ms, start, fixed, process_noise, integrator)

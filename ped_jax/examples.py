@@ -15,10 +15,10 @@ from __future__ import annotations
 import numpy as np
 
 from . import inputs
-from ._lateral_example import LATERAL_NOISE, LATERAL_SPEED, LATERAL_TRUTH, lateral_gust_maneuver, lateral_model
-from ._maneuver import Maneuver
-from ._model import LinearModel
-from ._simulate import simulate
+from ._data._maneuver import Maneuver
+from ._examples._lateral import LATERAL_NOISE, LATERAL_SPEED, LATERAL_TRUTH, lateral_gust_maneuver, lateral_model  # noqa: F401
+from ._model._model import LinearModel
+from ._oem._simulate import simulate
 
 DT = 0.0125
 N_SAMPLES = 236

@@ -27,7 +27,7 @@ import optimistix as optx
 from jax.scipy.special import logsumexp
 
 from ._compile import program
-from ._maneuver import real_array, real_number
+from ._data._maneuver import real_array, real_number
 
 __all__ = ["Multisine", "doublet", "multisine", "multistep", "multistep_211", "multistep_3211", "pulse",
            "relative_peak_factor"]

@@ -37,10 +37,10 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from . import _plot_style as S
-from ._maneuver import Maneuver
-from ._results import CORRELATION_FLAG, EstimationResult
-from ._simulate import Simulation
+from ._data._maneuver import Maneuver
+from ._oem._simulate import Simulation
+from ._results import _plot_style as S
+from ._results._results import CORRELATION_FLAG, EstimationResult
 
 __all__ = ["compare", "convergence", "correlation", "report", "residuals", "time_histories"]
 

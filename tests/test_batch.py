@@ -110,7 +110,7 @@ from test_batch import START, _spread
 from helpers import stable_model
 assert len(jax.devices()) == 2, jax.devices()
 ms = _spread(12, 120)
-# both devices named: by default a 2-core CPU gets one (see ped_jax._rounds.default_devices)
+# both devices named: by default a 2-core CPU gets one (see ped_jax._batch._rounds.default_devices)
 a, sa = estimate_batch_rounds(stable_model(), ms, start=START, batch_size=4, devices=jax.devices())
 b, sb = estimate_batch_rounds(stable_model(), ms, start=START, batch_size=4, devices=jax.devices()[:1])
 assert [r.iterations for r in a] == [r.iterations for r in b]

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 import ped_jax as pj
-from ped_jax import _campaign_io as cio
+from ped_jax._batch import _records as cio
 from ped_jax.__main__ import main
-from ped_jax._campaign_config import load
+from ped_jax._batch._config import load
 import helpers as H
 
 DT, N, N_SHORT = 0.02, 150, 120

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 import ped_jax as pj
-from ped_jax import _cli
-from ped_jax._cli import run_config
+from ped_jax._cli import _cli
+from ped_jax._cli._cli import run_config
 import helpers as H
 
 REPO = Path(__file__).resolve().parent.parent
@@ -202,7 +202,7 @@ def test_python_m_ped_jax_exits_nonzero_without_traceback(data_dir, capsys, monk
 
 def test_shipped_hfb320_config_parses(monkeypatch, tmp_path):
     """The example config is complete (the estimation itself runs in test_hfb320.py)."""
-    from ped_jax import _cli
+    from ped_jax._cli import _cli
 
     rec = tmp_path / "fake.asc"
     t = 0.1 * np.arange(601)

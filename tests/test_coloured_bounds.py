@@ -5,7 +5,7 @@ from the truth in one batch.  The AR(1) output-noise Monte Carlo of test_uncerta
 this case: there the colour is added to the outputs, here it goes through the dynamics, and the
 estimate absorbs the part of it that looks like the model's sensitivities (three quarters of the
 noise's energy).  The corrected bounds take the noise as the model's response to process noise,
-fitted to the residuals (ped_jax._residuals.model_noise_information).
+fitted to the residuals (ped_jax._results._residuals.model_noise_information).
 """
 
 import json
@@ -81,7 +81,7 @@ def test_corrected_covariance_is_kept_and_propagated_to_the_modes(results):
 def test_model_noise_terms_are_the_dense_expectations():
     """model_noise_information's columns against dense matrices on a short record: E m(k) of
     (I - P) v for each source (stationary and from rest) and Y = J^T Sigma J."""
-    from ped_jax._residuals import _noise_terms, noise_responses
+    from ped_jax._results._residuals import _noise_terms, noise_responses
 
     rng = np.random.default_rng(5)
     N, ny, n, K, dt = 60, 2, 3, 6, 0.1

@@ -1,4 +1,4 @@
-"""ped_jax._dependency: which parameters, states and inputs reach which state equations."""
+"""ped_jax._model._dependency: which parameters, states and inputs reach which state equations."""
 
 import dataclasses
 
@@ -10,7 +10,7 @@ from jax import lax
 
 import ped_jax as pj
 from ped_jax import examples
-from ped_jax._dependency import Dependencies, state_dependencies
+from ped_jax._model._dependency import Dependencies, state_dependencies
 from ped_jax.models import hfb320
 
 

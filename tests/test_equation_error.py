@@ -9,7 +9,7 @@ import pytest
 
 import helpers as H
 import ped_jax as pj
-from ped_jax import _equation_error as EE
+from ped_jax._oem import _equation_error as EE
 from ped_jax.examples import UNSTABLE_TRUTH, unstable_linear_maneuver, unstable_linear_model
 
 CUSTOMARY = {"Za": -1.9, "Zeta": -0.23, "Ma": 41.0, "Mq": -3.0, "Meta": 27.0}  # the README's, 50-125 % off

@@ -1,4 +1,4 @@
-"""Structural fingerprints (ped_jax._fingerprint): equal iff the trace would be."""
+"""Structural fingerprints (ped_jax._model._fingerprint): equal iff the trace would be."""
 
 import copy
 import dataclasses
@@ -12,8 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ped_jax._fingerprint import Fingerprint, fields_except, fingerprint
-from ped_jax._model import Model
+from ped_jax._model._fingerprint import Fingerprint, fields_except, fingerprint
+from ped_jax._model._model import Model
 from ped_jax import examples
 from ped_jax.models import hfb320
 
@@ -429,7 +429,7 @@ def test_hfb320_fingerprint_reads_each_code_object_once(monkeypatch):
 def test_ped_jax_classes_are_recorded_by_name(monkeypatch):
     """Model's own methods are the engine's code, like jax's: a model's walk enters its equations,
     never Model's methods (their walk was 90 % of a rebuilt model's fingerprint)."""
-    from ped_jax import _fingerprint as F
+    from ped_jax._model import _fingerprint as F
 
     walked = []
     real = F._Context.function
@@ -458,7 +458,7 @@ _PROCESS_FINGERPRINT = """
 import sys
 sys.path.insert(0, sys.argv[1])
 import helpers as H
-from ped_jax._fingerprint import fingerprint
+from ped_jax._model._fingerprint import fingerprint
 print(fingerprint(H.stable_model()))
 """
 

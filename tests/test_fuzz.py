@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import ped_jax as pj
-from ped_jax import _cli
+from ped_jax._cli import _cli
 import helpers as H
 
 FUZZ = settings(max_examples=100, deadline=None, derandomize=True, database=None,

@@ -1,4 +1,4 @@
-"""Sines and cosines held once per value in a batch's Jacobian (ped_jax._hold)."""
+"""Sines and cosines held once per value in a batch's Jacobian (ped_jax._model._hold)."""
 
 import re
 

@@ -14,41 +14,42 @@ ROOT = Path(__file__).resolve().parent.parent
 # Every public name and the module that defines it (what ped_jax/__init__.py imported eagerly
 # before the lazy ones were lazy).
 ORIGIN = {
-    "Coupling": "_coupling",
-    "EstimationResult": "_results",
-    "History": "_results",
-    "LinearModel": "_model",
-    "Maneuver": "_maneuver",
-    "Mode": "_modal",
-    "Model": "_model",
-    "Modes": "_modal",
-    "Parameter": "_model",
-    "ResidualDiagnostics": "_residuals",
-    "Simulation": "_simulate",
-    "StageRecord": "_results",
-    "Status": "_results",
-    "equation_error": "_equation_error",
-    "estimate": "_estimate",
-    "estimate_batch": "_estimate",
-    "modes": "_modal",
+    "Coupling": "_model._coupling",
+    "EstimationResult": "_results._results",
+    "History": "_results._results",
+    "LinearModel": "_model._model",
+    "Maneuver": "_data._maneuver",
+    "Mode": "_results._modal",
+    "Model": "_model._model",
+    "Modes": "_results._modal",
+    "Parameter": "_model._model",
+    "ResidualDiagnostics": "_results._residuals",
+    "Simulation": "_oem._simulate",
+    "StageRecord": "_results._results",
+    "Status": "_results._results",
+    "equation_error": "_oem._equation_error",
+    "estimate": "_oem._estimate",
+    "estimate_batch": "_batch._estimate_batch",
+    "modes": "_results._modal",
     "set_cache_dir": "_cache",
-    "simulate": "_simulate",
-    "from_arrays": "_io",
-    "from_dataframe": "_io",
-    "load_ascii": "_io",
-    "load_csv": "_io",
-    "load_mat": "_io_mat",
-    "load_npz": "_io",
-    "save_csv": "_io",
-    "save_npz": "_io",
-    "CampaignResult": "_campaign",
-    "CampaignRow": "_campaign",
-    "run_campaign": "_campaign",
-    "FilterInfo": "_filter_info",
-    "estimate_fem": "_fem",
-    "estimate_fem_batch": "_fem",
+    "simulate": "_oem._simulate",
+    "from_arrays": "_data._io",
+    "from_dataframe": "_data._io",
+    "load_ascii": "_data._io",
+    "load_csv": "_data._io",
+    "load_mat": "_data._mat",
+    "load_npz": "_data._io",
+    "save_csv": "_data._io",
+    "save_npz": "_data._io",
+    "CampaignResult": "_batch._campaign",
+    "CampaignRow": "_batch._campaign",
+    "run_campaign": "_batch._campaign",
+    "FilterInfo": "_results._filter_info",
+    "estimate_fem": "_fem._estimate",
+    "estimate_fem_batch": "_fem._estimate",
 }
-NOT_AT_IMPORT = ("ped_jax._cli", "ped_jax._campaign", "ped_jax._fem", "ped_jax.plot", "ped_jax._plot_style",
+NOT_AT_IMPORT = ("ped_jax._cli", "ped_jax._batch._campaign", "ped_jax._batch._config", "ped_jax._batch._records",
+                 "ped_jax._batch._plot", "ped_jax._fem", "ped_jax.plot", "ped_jax._results._plot_style",
                  "ped_jax.examples", "ped_jax.inputs", "ped_jax.models", "ped_jax.experiments")
 
 
@@ -70,10 +71,10 @@ def test_lazy_names_are_imported_on_first_use():
     out = _python("""
 import sys
 import ped_jax
-assert "ped_jax._fem" not in sys.modules and "ped_jax._campaign" not in sys.modules
+assert "ped_jax._fem._estimate" not in sys.modules and "ped_jax._batch._campaign" not in sys.modules
 from ped_jax import estimate_fem
-assert estimate_fem is sys.modules["ped_jax._fem"].estimate_fem
-assert ped_jax.run_campaign is sys.modules["ped_jax._campaign"].run_campaign
+assert estimate_fem is sys.modules["ped_jax._fem._estimate"].estimate_fem
+assert ped_jax.run_campaign is sys.modules["ped_jax._batch._campaign"].run_campaign
 assert "matplotlib" not in sys.modules
 assert ped_jax.plot is sys.modules["ped_jax.plot"] and "matplotlib" in sys.modules
 assert ped_jax.examples is sys.modules["ped_jax.examples"] and ped_jax.inputs is sys.modules["ped_jax.inputs"]

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import pytest
 
 import ped_jax  # noqa: F401  (float64)
-from ped_jax._oem import _OPTIONS, _TAGS, _affine, make_solver
+from ped_jax._oem._stage import _OPTIONS, _TAGS, _affine, make_solver
 
 
 @pytest.mark.parametrize("name", ["gauss-newton", "levenberg-marquardt"])
@@ -21,8 +21,8 @@ def test_solver_state_has_the_fields_the_oem_loop_uses(name):
     args = (jnp.array([1.0, -1.0, 0.5]), jnp.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]), z0)
     state = solver.init(_affine, z0, args, _OPTIONS, jax.ShapeDtypeStruct((3,), z0.dtype), None, _TAGS)
     for field in ("y_eval", "num_accepted_steps", "f_info"):
-        assert hasattr(state, field), f"optimistix {name} state has no field {field!r}: ped_jax._oem needs updating"
-    assert hasattr(state.f_info, "residual"), "optimistix f_info has no 'residual': ped_jax._oem needs updating"
+        assert hasattr(state, field), f"optimistix {name} state has no field {field!r}: ped_jax._oem._stage needs updating"
+    assert hasattr(state.f_info, "residual"), "optimistix f_info has no 'residual': ped_jax._oem._stage needs updating"
     z, state, _ = solver.step(_affine, z0, args, _OPTIONS, state, _TAGS)
     # One step on an affine residual r + J (z - z0) from z0 is the least-squares step.
     z, state, _ = solver.step(_affine, z, (args[0] + args[1] @ (state.y_eval - z0), args[1], state.y_eval),

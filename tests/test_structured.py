@@ -1,4 +1,4 @@
-"""Structured forward sensitivities (ped_jax._structured) against dense jacfwd, and in estimate."""
+"""Structured forward sensitivities (ped_jax._oem._structured) against dense jacfwd, and in estimate."""
 
 import functools
 import os

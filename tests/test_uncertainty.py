@@ -11,7 +11,7 @@ import pytest
 import helpers as H
 import ped_jax as pj
 from ped_jax import _seam
-from ped_jax._residuals import autocorrelation, coloured_information, diagnose, sandwich
+from ped_jax._results._residuals import autocorrelation, coloured_information, diagnose, sandwich
 
 # The shapes of test_noise.py's white-noise Monte Carlo (120 maneuvers of 500 samples): one program for both.
 N_MC, N_SAMPLES, PHI = 120, 500, 0.9  # realisations; samples; AR(1) pole of the coloured noise

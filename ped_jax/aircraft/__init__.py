@@ -20,33 +20,76 @@ All quantities are SI with angles in rad; float64 (enabled by importing ``ped_ja
 """
 
 from ._aero import (
-    COEFFS, DERIV_TABLES, SURFACES, AeroData, AeroDesign, aero_coefficients, build_aero_data,
-    default_aero_data, rate_terms,
+    COEFFS,
+    DERIV_TABLES,
+    SURFACES,
+    AeroData,
+    AeroDesign,
+    aero_coefficients,
+    build_aero_data,
+    default_aero_data,
+    rate_terms,
 )
 from ._airframe import Airframe, FlightPoint
 from ._atmosphere import isa
 from ._eom import RIGID_STATES, rigid_body_rhs
+from ._estimation_models import (
+    CONSTANT_INPUT,
+    ESTIMATED,
+    SURFACE_INPUTS,
+    TABLE1_NAMES,
+    TrimConstants,
+    linear_kinematics_model,
+    linear_matrices,
+    linear_model,
+    maneuver_from_record,
+    model_maneuver,
+    nonlinear_model,
+    table1_reference,
+    trim_constants,
+)
 from ._fcs import (
-    FCS, N_STATES, STATE_NAMES, Actuators, Aircraft, closed_loop_rhs, controller_rates,
+    FCS,
+    N_STATES,
+    STATE_NAMES,
+    Actuators,
+    Aircraft,
+    closed_loop_rhs,
+    controller_rates,
     surface_commands,
 )
 from ._maneuver import (
-    CHANNEL_UNITS, CHANNELS, Channels, FlightConstants, FlightRecord, Maneuver3211, NoiseLevels,
+    CHANNEL_UNITS,
+    CHANNELS,
+    Channels,
+    FlightConstants,
+    FlightRecord,
+    Maneuver3211,
+    NoiseLevels,
     simulate_3211,
 )
 from ._reference import (
-    REFERENCE_INPUTS, REFERENCE_NAMES, linear_fit, linearisation_point, linearised_coefficients,
-    longitudinal_aero, reference_derivatives, reference_jacobian, reference_point,
+    REFERENCE_INPUTS,
+    REFERENCE_NAMES,
+    linear_fit,
+    linearisation_point,
+    linearised_coefficients,
+    longitudinal_aero,
+    reference_derivatives,
+    reference_jacobian,
+    reference_point,
     trim_coefficients,
 )
-from ._estimation_models import (
-    CONSTANT_INPUT, ESTIMATED, SURFACE_INPUTS, TABLE1_NAMES, TrimConstants, linear_kinematics_model,
-    linear_matrices, linear_model, maneuver_from_record, model_maneuver, nonlinear_model, table1_reference,
-    trim_constants,
-)
 from ._trim import (
-    LONG_STATES, TrimPoint, closed_loop_eigenvalues, closed_loop_jacobian, default_aircraft,
-    open_loop_eigenvalues, open_loop_jacobian, time_to_double, trim,
+    LONG_STATES,
+    TrimPoint,
+    closed_loop_eigenvalues,
+    closed_loop_jacobian,
+    default_aircraft,
+    open_loop_eigenvalues,
+    open_loop_jacobian,
+    time_to_double,
+    trim,
 )
 
 __all__ = [

@@ -54,15 +54,14 @@ import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .._compile import program
-from .._integrate import TABLEAUS, integrator_step, rk_step
-from .._maneuver import Maneuver
-from .._model import LinearModel, Model, Parameter
+from .._data._maneuver import Maneuver
+from .._model._integrate import TABLEAUS, integrator_step, rk_step
+from .._model._model import LinearModel, Model, Parameter
 from ._atmosphere import isa
 from ._fcs import controller_rates, surface_commands
 from ._reference import linearisation_point, reference_derivatives, trim_coefficients
@@ -459,7 +458,7 @@ def _kinematic_model(record, estimated, reference, outputs, altitude, linear_kin
     rhs = _nonlinear_rhs(c, altitude, linear_kinematics)
 
     # Not rematerialised (jax.checkpoint): that once cut the compile time of an estimation to
-    # a third, but it hides the rows from decoupling (ped_jax._rows), and the default schedule's
+    # a third, but it hides the rows from decoupling (ped_jax._model._rows), and the default schedule's
     # program then compiled in 7.9 s instead of 5.2 s and ran in 113 ms instead of 40 ms.
     def state_fn(x, u, p):
         return rhs(x, u, p)[0]

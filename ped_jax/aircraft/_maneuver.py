@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._compile import program
-from .._integrate import TABLEAUS, rk_step_looped
+from .._model._integrate import TABLEAUS, rk_step_looped
 from ..examples import multistep_3211
 from ._aero import SURFACES
 from ._airframe import FlightPoint

@@ -13,7 +13,6 @@ it has no load-factor (aeroelastic) terms, so Table 1's CN_nz and Cm_nz are zero
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np

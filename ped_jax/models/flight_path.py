@@ -31,8 +31,8 @@ from collections.abc import Mapping
 
 import jax.numpy as jnp
 
-from .._maneuver import Maneuver
-from .._model import Model, Parameter
+from .._data._maneuver import Maneuver
+from .._model._model import Model, Parameter
 
 G = 9.80665
 STATES = ("u", "w", "theta")

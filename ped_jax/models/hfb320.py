@@ -33,9 +33,9 @@ from collections.abc import Mapping
 
 import jax.numpy as jnp
 
-from .._io import load_ascii
-from .._maneuver import Maneuver
-from .._model import Model, Parameter
+from .._data._io import load_ascii
+from .._data._maneuver import Maneuver
+from .._model._model import Model, Parameter
 
 # -- constants of the data sheet (SI) ------------------------------------------------
 G = 9.80665          # m/s^2

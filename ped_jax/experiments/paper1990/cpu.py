@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 from ..._compile import program
-from ..._coupling import Coupling
+from ..._model._coupling import Coupling
 from ..._seam import functions, prepare_problem
 
 COUPLINGS = ("coupled", "decoupled")

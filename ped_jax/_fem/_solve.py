@@ -1,0 +1,197 @@
+"""The filter error iteration as one pure, jittable and vmappable program.
+
+Fisher scoring from optimistix's parts: at every trial point one forward pass
+(:func:`ped_jax._fem._core.scoring_pass`) gives the cost, its gradient and the
+Fisher information of the innovations; optimistix's search accepts or rejects the
+trial from the cost, and on acceptance its descent takes the next direction from
+the gradient and the information.  With the Newton descent and Armijo backtracking
+it is Gauss-Newton with step halving; with the damped Newton descent and the
+classical trust region it is Levenberg-Marquardt.  The step is optimistix's
+quasi-Newton step with the information as the Hessian, without the cost's separate
+linearisation: the filter, the model's equations in it and their derivatives stand
+in the program once.  Every accepted iteration is recorded, and the stopping rule
+is the estimator's.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+
+from .._compile import program
+from .._oem._problem import Transform
+from .._types import Array, Bool, Float, Int
+from ._core import AtPoint, Spec, scoring_pass
+
+CONVERGED, MAX_ITERATIONS, NO_DESCENT, UNUSABLE_START = 0, 1, 2, 3
+HALVINGS = 10
+"""Gauss-Newton: step halvings (LM: trust-region shrinks) in a row before the iteration gives up."""
+COST_TOL = 1e-12
+FLAT = 1e-13
+"""A trial step predicted to lower the cost by less than this, relative, cannot be told from rounding."""
+R_START_FLOOR = 0.1
+"""The start of R's diagonal is at least this fraction of the innovation variance."""
+RELAX_ROUNDS = 2
+"""R is started from the innovations this many times before the scoring steps."""
+
+
+def make_parts(method: str):
+    """(descent, search): Gauss-Newton (SVD: an unidentifiable direction takes no step) or Levenberg-Marquardt."""
+    if method == "gauss-newton":
+        return optx.NewtonDescent(linear_solver=lx.SVD()), optx.BacktrackingArmijo()
+    return optx.DampedNewtonDescent(linear_solver=lx.Cholesky()), optx.ClassicalTrustRegion()
+
+
+class Iteration(eqx.Module):
+    """The solution of the filter error iteration (arrays only, so that it vmaps)."""
+
+    z: Float[Array, " n"]
+    theta: Float[Array, "H n"]  # accepted iterates, row 0 the start
+    cost: Float[Array, " H"]
+    rows: Int[Array, ""]
+    status: Int[Array, ""]
+    information: Float[Array, "n n"]  # in θ, at z
+    innovations: list  # per maneuver, at z
+    filters: list
+    usable: Bool[Array, ""]
+    finite: list
+
+
+class _Carry(eqx.Module):
+    """The loop's state: the accepted point y and what is known there, the trial y_eval, the
+    optimistix search and descent states, and the estimator's own bookkeeping."""
+
+    relax_left: Int[Array, ""]  # R relaxations still to do before the scoring steps
+    y: Float[Array, " n"]
+    y_eval: Float[Array, " n"]
+    f_info: optx.FunctionInfo.EvalGradHessian  # cost, gradient and information at y
+    at: AtPoint
+    search_state: object
+    descent_state: object
+    rows: Int[Array, ""]  # accepted points recorded (the start is row 0)
+    misses: Int[Array, ""]  # rejected trials in a row
+    stop: Bool[Array, ""]
+    status: Int[Array, ""]
+    history: tuple  # (θ per row, cost per row)
+
+
+def _relaxed_R(spec: Spec, tr: Transform, z, at: AtPoint, relax):
+    """R = diag(S - C P Cᵀ) pooled over the maneuvers, at least R_START_FLOOR × diag(S), into z.
+
+    Kept only where the filter is usable and the new z finite."""
+    nus, flts = at.innovations, at.filters
+    ok = jnp.all(jnp.stack([f.ok & fin for f, fin in zip(flts, at.finite)]))
+    N = sum(nu.shape[0] for nu in nus)
+    S = sum(jnp.diagonal(nu.T @ nu) for nu in nus) / N
+    CPC = sum(nu.shape[0] * jnp.diagonal(f.C @ f.P @ f.C.T) for nu, f in zip(nus, flts)) / N
+    R = jnp.maximum(S - CPC, R_START_FLOOR * jnp.maximum(S, 1e-300))
+    ix = np.asarray(relax)  # constants (NumPy: no eager program at trace time)
+    outs = np.asarray([spec.model.outputs.index(spec.free[i][2:]) for i in relax])
+    z_new = z.at[ix].set(jnp.log(R[outs] - tr.lo[ix]))
+    return jnp.where(ok & jnp.all(jnp.isfinite(z_new)), z_new, z)
+
+
+def _scoring_step(descent, search, c: _Carry, trial, kinds_theta, max_iterations, rtol, capacity) -> _Carry:
+    """One trial of optimistix's quasi-Newton step (the search judges, the descent proposes),
+    then the estimator's record and stopping rule."""
+    f, g, M, at = trial
+    first = c.rows == 0  # the first trial (the start) is always accepted
+    step_size, accept, _, search_state = search.step(first, c.y, c.y_eval, c.f_info, optx.FunctionInfo.Eval(f),
+                                                     c.search_state)
+    new_info = optx.FunctionInfo.EvalGradHessian(f, g, lx.MatrixLinearOperator(M, lx.positive_semidefinite_tag))
+    z, f_info, at, descent_state = jax.lax.cond(
+        accept, lambda: (c.y_eval, new_info, at, descent.query(c.y_eval, new_info, c.descent_state)),
+        lambda: (c.y, c.f_info, c.at, c.descent_state))
+    y_descent, _ = descent.step(step_size, descent_state)
+    y_eval = z + y_descent
+
+    T, F = c.history
+    rows = c.rows
+    f = f_info.f
+    theta = kinds_theta(z)
+    prev = T[jnp.maximum(rows - 1, 0)]
+    change = jnp.max(jnp.abs(theta - prev) / jnp.maximum(jnp.abs(theta), 1e-300))
+    converged = accept & (rows > 0) & ((change <= rtol) | (jnp.abs(f - F[rows - 1]) <= COST_TOL))
+    # A rejected trial whose predicted decrease is below the cost's rounding: nothing left to gain.
+    pred = jnp.dot(f_info.grad, y_eval - z)
+    converged = converged | (~accept & (rows > 1) & (jnp.abs(pred) <= FLAT * (1.0 + jnp.abs(f))))
+    unusable = accept & (rows == 0) & ~jnp.isfinite(f)
+    T = jnp.where(accept, T.at[rows].set(theta), T)
+    F = jnp.where(accept, F.at[rows].set(f), F)
+    rows = rows + accept
+    misses = jnp.where(accept, 0, c.misses + 1)
+    out_of = (rows > max_iterations) | (rows >= capacity)
+    stop = converged | unusable | out_of | (misses > HALVINGS)
+    status = jnp.where(converged, CONVERGED, jnp.where(unusable, UNUSABLE_START,
+                       jnp.where(out_of, MAX_ITERATIONS, jnp.where(misses > HALVINGS, NO_DESCENT, c.status))))
+    return _Carry(c.relax_left, z, y_eval, f_info, at, search_state, descent_state, rows, misses, stop, status,
+                  (T, F))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _pass(spec: Spec, tr: Transform, z, fixed_values, data):
+    """:func:`scoring_pass`, jitted so that the loop's start (for the structure) and its body share one trace."""
+    return scoring_pass(spec, tr, z, fixed_values, data)
+
+
+# How often each program was traced (a Python side effect runs at trace time only).
+TRACES = {"fem": 0, "fem_batch": 0}
+_STATIC = ("spec", "method", "relax", "capacity")
+
+
+@program(jit=jax.jit, static_argnames=_STATIC)
+def solve_fem(spec: Spec, tr: Transform, z0, fixed_values, data, max_iterations, rtol, *,
+              method: str, relax: tuple[int, ...], capacity: int) -> Iteration:
+    """The whole filter error iteration from z0 (R relaxed twice from the innovations first)."""
+    TRACES["fem"] += 1
+    return _solve(spec, tr, z0, fixed_values, data, max_iterations, rtol, method, relax, capacity)
+
+
+@program(jit=jax.jit, static_argnames=_STATIC)
+def solve_fem_batch(spec: Spec, tr: Transform, z0, fixed_values, data, max_iterations, rtol, *,
+                    method: str, relax: tuple[int, ...], capacity: int) -> Iteration:
+    """:func:`solve_fem` vmapped over the members (leading axis of ``tr``, ``z0``, ``fixed_values``, ``data``)."""
+    TRACES["fem_batch"] += 1
+    one = lambda t, z, f, d: _solve(spec, t, z, f, d, max_iterations, rtol, method, relax, capacity)
+    return jax.vmap(one)(tr, z0, fixed_values, data)
+
+
+def _start(spec, tr, z0, fixed_values, data, search, descent, relax, capacity) -> _Carry:
+    """The loop's first state at z0: nothing accepted yet, the information a placeholder."""
+    n = z0.shape[0]
+    eye = lx.MatrixLinearOperator(jnp.eye(n), lx.positive_semidefinite_tag)
+    f_info = optx.FunctionInfo.EvalGradHessian(jnp.zeros(()), jnp.zeros(n), eye)
+    f_struct = eqx.filter_eval_shape(lambda: f_info)
+    at = jax.eval_shape(_pass, spec, tr, z0, fixed_values, data)[3]
+    at = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), at)
+    return _Carry(jnp.array(RELAX_ROUNDS if relax else 0), z0, z0, f_info, at, search.init(z0, f_struct),
+                  descent.init(z0, f_struct), jnp.array(0), jnp.array(0), jnp.array(False), jnp.array(MAX_ITERATIONS),
+                  (jnp.zeros((capacity, n)), jnp.full((capacity,), jnp.nan)))
+
+
+def _solve(spec, tr, z0, fixed_values, data, max_iterations, rtol, method, relax, capacity) -> Iteration:
+    """R relaxed from the innovations (``relax``: its entries in z), then Fisher scoring, in one loop
+    whose body makes one forward pass at its trial point."""
+    descent, search = make_parts(method)
+    kinds_theta = lambda z: tr.theta(spec.kinds, z)  # noqa: E731
+
+    def body(c: _Carry) -> _Carry:
+        trial = _pass(spec, tr, c.y_eval, fixed_values, data)
+        relaxing = lambda c: eqx.tree_at(lambda k: (k.y_eval, k.relax_left), c,  # noqa: E731
+                                         (_relaxed_R(spec, tr, c.y_eval, trial[3], relax), c.relax_left - 1))
+        scoring = lambda c: _scoring_step(descent, search, c, trial, kinds_theta, max_iterations, rtol, capacity)  # noqa: E731
+        return jax.lax.cond(c.relax_left > 0, relaxing, scoring, c) if relax else scoring(c)
+
+    c = jax.lax.while_loop(lambda c: ~c.stop, body, _start(spec, tr, z0, fixed_values, data, search, descent, relax,
+                                                             capacity))
+    # The first scoring trial is always accepted, so ``at`` holds the values at the last accepted point z.
+    at = c.at
+    ok = jnp.all(jnp.stack([f.ok & fin for f, fin in zip(at.filters, at.finite)]))
+    T, F = c.history
+    return Iteration(c.y, T, F, c.rows, c.status, at.information, at.innovations, at.filters, ok, at.finite)

@@ -1,0 +1,11 @@
+"""The model and its equations: ``Model``/``LinearModel``, coupling (KO/KOI), fingerprints, integration.
+
+Holds the model classes and their parameters (``_model``), the coupling matrices KO and
+KOI and their groups (``_coupling``, where x' = f(KO∘x + KOI∘y, u, θ) is applied to a
+state), the structure fingerprint that keys the compiled programs (``_fingerprint``), the
+dependency analysis of the state equations (``_dependency``), the Runge-Kutta scan
+(``_integrate``), a general model's decoupled rows (``_rows``) and the jaxpr rewrites
+behind them (``_jaxpr``, ``_hold``).
+
+May import: ``ped_jax._data``, ``ped_jax._types``, ``ped_jax._compile``; nothing above.
+"""
