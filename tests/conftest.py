@@ -15,7 +15,7 @@ from helpers import TEST_XLA_FLAGS  # noqa: E402
 # backend (LLVM) optimisation level pays.  The suite took 350 s against 450 s on 2 cores (2026-12-18,
 # empty compile cache); the programs run about 2x slower (the warm HFB-320 estimate 161 ms against
 # 75 ms).  No level enables fast-math, so results do not depend on it:
-# tests/test_compile_level.py estimates at the default level in a process of its own and compares.
+# tests/oem/test_compile_level.py estimates at the default level in a process of its own and compares.
 # A level the caller set in XLA_FLAGS wins.
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()

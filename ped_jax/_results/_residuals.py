@@ -218,7 +218,7 @@ def model_noise_information(J, r, shapes, cov, sources, max_lags):
     Returns (B, misfit), misfit = ‖A q − b‖/‖b‖ of the fit below; (None, inf) where it fails.
 
     Why.  Under turbulence the estimate absorbs most of the noise (three quarters of its energy
-    for the side gust of tests/test_coloured_bounds.py), and the absorbed part, v's component
+    for the side gust of tests/results/test_coloured_bounds.py), and the absorbed part, v's component
     along the sensitivities, is what the sandwich weighs.  The residuals cannot show it; the
     model's dynamics can: they say how a disturbance of the states shows in the outputs, hence
     how much of it looks like the sensitivities.
@@ -241,7 +241,7 @@ def model_noise_information(J, r, shapes, cov, sources, max_lags):
     both versions are columns, so the fit chooses.  The fit is non-negative least squares of the
     observed autocovariances m(k)/(N − k) on those columns, and B = Σⱼ qⱼ Yⱼ.
 
-    Where the noise is such a response B is about unbiased (tests/test_coloured_bounds.py).
+    Where the noise is such a response B is about unbiased (tests/results/test_coloured_bounds.py).
     Where it is not (colour added to the outputs, as an AR(1) sensor noise) the columns miss
     the residuals: the misfit tells, and the caller keeps :func:`projection_corrected`.  White
     residuals also keep it: NNLS would keep the positive part of their sampling noise in q.

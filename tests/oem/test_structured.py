@@ -13,7 +13,7 @@ import ped_jax as pj
 import helpers as H
 from ped_jax._seam import functions, prepare_problem, trace_counts
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "benchmarks"))
 import models as BM  # noqa: E402  (the paper-like nonlinear longitudinal model)
 
 LONG_COUPLINGS = ["coupled", "q decoupled", [["V", "q"], ["alpha", "theta"]], "decoupled"]

@@ -11,7 +11,7 @@ import pytest
 import ped_jax as pj
 from ped_jax.models import hfb320
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 RECORD = os.environ.get("PED_JAX_HFB320")
 needs_record = pytest.mark.skipif(not RECORD, reason="PED_JAX_HFB320 is not set (the HFB-320 record is optional)")
 

@@ -470,7 +470,7 @@ def test_a_model_has_the_same_fingerprint_in_every_process(tmp_path):
     import subprocess
     import sys
 
-    tests = os.path.dirname(os.path.abspath(__file__))
+    tests = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     procs = [subprocess.Popen([sys.executable, "-c", _PROCESS_FINGERPRINT, tests], stdout=subprocess.PIPE,
                               text=True, env={**os.environ, "PYTHONHASHSEED": seed, "JAX_PLATFORMS": "cpu"})
              for seed in ("1", "2")]

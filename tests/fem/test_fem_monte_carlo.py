@@ -1,6 +1,6 @@
 """The filter error method over a Monte-Carlo set: unbiased, with CR bounds that match the spread.
 
-100 records of the stable short period in process noise (tests/test_fem.py's simulation),
+100 records of the stable short period in process noise (tests/fem/test_fem.py's simulation),
 estimated in one vmapped program by ``estimate_fem_batch``.
 """
 

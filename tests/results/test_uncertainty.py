@@ -52,7 +52,7 @@ def _ratios(results):
 
 
 def test_corrected_bounds_match_the_monte_carlo_spread_of_coloured_noise(monte_carlo):
-    """(White noise: tests/test_noise.py checks both bounds against the spread.)"""
+    """(White noise: tests/results/test_noise.py checks both bounds against the spread.)"""
     assert all(r.converged for r in monte_carlo)
     corrected, classical = _ratios(monte_carlo)
     assert np.all((corrected > 0.75) & (corrected < 1.25)), corrected

@@ -100,7 +100,7 @@ def test_a_second_process_loads_from_the_persistent_cache(tmp_path):
                           "misses": sum("cache_misses" in h for h in hits), "status": r.status.value}))
     """)
     env = {**os.environ, "PED_JAX_CACHE_DIR": str(tmp_path / "cache")}
-    tests = os.path.dirname(__file__)
+    tests = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     runs = [subprocess.run([sys.executable, "-c", script, tests], env=env, capture_output=True, text=True,
                            timeout=300) for _ in range(2)]
     import json

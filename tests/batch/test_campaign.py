@@ -398,7 +398,7 @@ def test_a_second_ctrl_c_exits_cleanly_with_the_results_kept(campaign, tmp_path)
     shutil.copy(d / "straight" / "results" / "s0.json", out / "results" / "s0.json")
     cio.write_record_hash(out, "s0", cio.record_hash(s0), s0)
     kept = {p.name: p.read_bytes() for p in (out / "results").iterdir()}
-    repo = Path(__file__).resolve().parent.parent
+    repo = Path(__file__).resolve().parents[2]
     proc = subprocess.Popen([sys.executable, "-m", "ped_jax", "campaign", str(cfg), "--out", str(out)],
                             cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONPATH": os.pathsep.join([str(repo), str(repo / "tests")]),

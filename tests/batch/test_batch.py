@@ -14,7 +14,7 @@ from ped_jax._seam import estimate_batch_rounds, trace_counts
 from helpers import (NONLINEAR_TRUTH, STABLE_TRUTH, TEST_XLA_FLAGS, nonlinear_maneuver, nonlinear_model,
                      offsets, stable_maneuver, stable_model, with_noise)
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _spread(n=24, samples=200):

@@ -113,7 +113,7 @@ def test_a_failing_function_keeps_its_traceback(tmp_path):
 def _record() -> Path | None:
     """$PED_JAX_Y13AUS, else the shared data folder beside the checkout; None where absent."""
     env = os.environ.get("PED_JAX_Y13AUS")
-    path = Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data" / "y13aus_da1.asc"
+    path = Path(env) if env else Path(__file__).resolve().parents[3] / "shared" / "data" / "y13aus_da1.asc"
     return path if path.is_file() else None
 
 

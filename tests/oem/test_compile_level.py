@@ -16,7 +16,7 @@ from ped_jax import examples
 
 from helpers import NONLINEAR_TRUTH, nonlinear_maneuver, nonlinear_model, offsets, unstable_maneuver, with_noise
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 _CASES = """
 import json, sys

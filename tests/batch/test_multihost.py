@@ -17,7 +17,7 @@ import ped_jax as pj
 from ped_jax import examples
 from ped_jax._seam import estimate_batch_rounds
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 NOISE = {"alpha": 2e-4, "q": 5e-4, "theta": 2e-4}
 KW = {"start": {k: 1.3 * v for k, v in examples.UNSTABLE_TRUTH.items()},
       "schedule": [("decoupled", 4), ("q decoupled", 10)]}

@@ -23,7 +23,7 @@ from ped_jax._cli import _cli
 from ped_jax._cli._cli import run_config
 import helpers as H
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 NOISE = {"alpha": 2e-4, "q": 5e-4}
 START = H.offsets(H.STABLE_TRUTH, {"Za": 40.0, "Zde": 30.0, "Ma": -30.0, "Mq": 50.0, "Mde": 20.0})
 
