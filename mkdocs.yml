@@ -84,6 +84,7 @@ nav:
       - Performance and compiled programs: guides/performance.md
       - Limits and notes: guides/limits.md
   - Units: units.md
+  - Where things live: architecture.md
   - API reference:
       - Estimation: api/estimation.md
       - Models: api/models.md

@@ -1,8 +1,9 @@
 """The model and its equations: ``Model``/``LinearModel``, coupling (KO/KOI), fingerprints, integration.
 
-Holds the model classes and their parameters (``_model``), the coupling matrices KO and
-KOI and their groups (``_coupling``, where x' = f(KO∘x + KOI∘y, u, θ) is applied to a
-state), the structure fingerprint that keys the compiled programs (``_fingerprint``), the
+Holds the model classes and their parameters (``_model``: ``Model.derivative`` is where
+the coupling is applied, x' = f(KO∘x + KOI∘y, u, θ), for a general model row by row through
+``_rows``), the coupling matrices KO and KOI, their rules (2b)-(2e) and coupling groups
+(``_coupling``), the structure fingerprint that keys the compiled programs (``_fingerprint``), the
 dependency analysis of the state equations (``_dependency``), the Runge-Kutta scan
 (``_integrate``), a general model's decoupled rows (``_rows``) and the jaxpr rewrites
 behind them (``_jaxpr``, ``_hold``).
