@@ -25,18 +25,15 @@ from ._model._coupling import resolve_coupling
 from ._model._hold import hold_trigonometry
 from ._model._integrate import integrate
 from ._oem import _simulate, _solve
-from ._oem._estimate import _Options, _setup, run_setup
+from ._oem._estimate import _setup, run_setup
 from ._oem._jacobian import errors_and_jacobian_z
+from ._oem._options import OutputErrorOptions
 from ._oem._problem import param_dict, residuals, simulate_data, weighted, weighted_jacobian
 from ._results import _modal
 
-__all__ = ["Prepared", "bare_jacobian", "estimate_batch_rounds", "estimation_program", "fem_functions", "functions",
-           "hold_trigonometry", "integrate", "prepare_problem", "release_near_map_limit", "trace_counts"]
-
-_DEFAULTS = dict(start=None, fixed=(), schedule=None, method="gauss-newton", covariance="diagonal",
-                 integrator="rk4", max_iterations=20, rtol=1e-6, divergence_factor=10.0,
-                 initial_states=None, output_biases=None, state_biases=None, R_per_maneuver=False,
-                 jacobian="dense")
+__all__ = ["OutputErrorOptions", "Prepared", "bare_jacobian", "estimate_batch_rounds", "estimation_program",
+           "fem_functions", "functions", "hold_trigonometry", "integrate", "prepare_problem",
+           "release_near_map_limit", "trace_counts"]
 
 
 def trace_counts() -> dict[str, int]:
@@ -134,15 +131,16 @@ def estimation_program(prep: Prepared):
                               s.fixed_values, s.tr, prep.data)
 
 
-def _options(kwargs) -> _Options:
-    unknown = set(kwargs) - set(_DEFAULTS)
+def _options(kwargs) -> OutputErrorOptions:
+    unknown = set(kwargs) - set(OutputErrorOptions.names())
     if unknown:
         raise TypeError(f"unknown arguments {sorted(unknown)}")
-    return _Options(**{**_DEFAULTS, **kwargs})
+    return OutputErrorOptions(**kwargs)
 
 
 def prepare_problem(model, maneuvers, **kwargs) -> Prepared:
-    """Set up a problem with :func:`ped_jax.estimate`'s keyword arguments."""
+    """Set up a problem with :func:`ped_jax.estimate`'s keyword arguments (the fields of
+    :class:`OutputErrorOptions`)."""
     setup, data = _setup(model, maneuvers, _options(kwargs))
     return Prepared(setup, data)
 

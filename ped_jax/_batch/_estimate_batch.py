@@ -13,7 +13,8 @@ from .._data._maneuver import Maneuver
 from .._model._coupling import Coupling
 from .._model._model import Model
 from .._oem._assemble import to_result
-from .._oem._estimate import DEFAULT_MAX_ITERATIONS, ScheduleSpec, _as_maneuvers, _bucket, _Options, _setup
+from .._oem._estimate import _as_maneuvers, _bucket, _setup
+from .._oem._options import DEFAULT_MAX_ITERATIONS, OutputErrorOptions, ScheduleSpec
 from .._results._results import EstimationResult
 from ._rounds import PASSES_PER_ROUND, Placement, Pool, Static, lane_bucket, memory_lanes, run_rounds
 
@@ -72,12 +73,14 @@ def estimate_batch(
         raise ValueError(f"batch_size: must be an integer >= 1 or None, got {batch_size!r}")
     if on_result is not None and not callable(on_result):
         raise TypeError(f"on_result: expected a callable (index, result), got {type(on_result).__name__}")
-    o = _Options(start, fixed, schedule, method, covariance, integrator, max_iterations, rtol,
-                 divergence_factor, initial_states, output_biases, state_biases, False, jacobian)
+    o = OutputErrorOptions(
+        start=start, fixed=fixed, schedule=schedule, method=method, initial_states=initial_states,
+        output_biases=output_biases, state_biases=state_biases, covariance=covariance, integrator=integrator,
+        max_iterations=max_iterations, rtol=rtol, divergence_factor=divergence_factor, jacobian=jacobian)
     return batch_rounds(ms, model, o, batch_size, on_result)[0]
 
 
-def batch_rounds(ms, model, o: _Options, batch_size=None, on_result=None, devices=None,
+def batch_rounds(ms, model, o: OutputErrorOptions, batch_size=None, on_result=None, devices=None,
                  passes_per_round=PASSES_PER_ROUND):
     """:func:`estimate_batch`'s work, with the rounds' statistics (the seam's benchmarks read them)."""
     key = model.structure_key if isinstance(model, Model) else None  # one fingerprint for the batch (~1 ms each)

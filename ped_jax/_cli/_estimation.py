@@ -1,7 +1,8 @@
 """The ``[estimation]`` section of a configuration: which estimator, and its keyword arguments.
 
 ``estimator = "output-error"`` (the default) runs :func:`ped_jax.estimate` with the
-other keys as its keywords; ``estimator = "filter-error"`` runs
+other keys as its keywords: the fields of its options object
+(:class:`~ped_jax._oem._options.OutputErrorOptions`); ``estimator = "filter-error"`` runs
 :func:`ped_jax.estimate_fem` (keys ``process_noise``, ``process_noise_form``,
 ``method``, ``max_iterations``, ``rtol``, ``integrator``, ``filter_form``).  A key of the one given to the other is refused, naming it.
 """
@@ -13,7 +14,7 @@ from collections.abc import Mapping
 
 from .._fem._estimate import estimate_fem
 from .._model._model import Model
-from .._oem._estimate import estimate
+from .._oem._options import OutputErrorOptions
 from ._config import ConfigError, _check_type, _unknown
 
 OUTPUT_ERROR, FILTER_ERROR = "output-error", "filter-error"
@@ -28,8 +29,11 @@ _TYPES = {  # TOML types of the keywords (the schedule and the process noise are
 _NOT_KEYS = ("model", "maneuvers", "start", "fixed")  # from [model], [data] and [parameters]
 
 
-def _keywords(fn) -> list[str]:
-    return [n for n in inspect.signature(fn).parameters if n not in _NOT_KEYS]
+def _keywords(estimator: str) -> list[str]:
+    """The keys of an estimator's table: the output error method's option names, or
+    :func:`estimate_fem`'s keywords, less those given by other sections."""
+    names = OutputErrorOptions.names() if estimator == OUTPUT_ERROR else inspect.signature(estimate_fem).parameters
+    return [n for n in names if n not in _NOT_KEYS]
 
 
 def estimation_options(cfg: Mapping, model: Model | None = None) -> tuple[str, dict]:
@@ -44,11 +48,11 @@ def estimation_options(cfg: Mapping, model: Model | None = None) -> tuple[str, d
     if table.get("method") in ESTIMATORS:
         raise ConfigError(f"estimation.method: {table['method']!r} is an estimator: write estimator = "
                           f"\"{table['method']}\" (method is the solver, e.g. \"gauss-newton\")")
-    mine, other = ((estimate, estimate_fem) if estimator == OUTPUT_ERROR else (estimate_fem, estimate))
-    allowed = _keywords(mine)
+    other = FILTER_ERROR if estimator == OUTPUT_ERROR else OUTPUT_ERROR
+    allowed = _keywords(estimator)
     for k in table:
         if k not in allowed and k in _keywords(other):
-            raise ConfigError(f"estimation.{k}: only for estimator = \"{_name(other)}\", not with estimator = "
+            raise ConfigError(f"estimation.{k}: only for estimator = \"{other}\", not with estimator = "
                               f"\"{estimator}\" (its keys are {sorted(['estimator', *allowed])})")
     _unknown("estimation", table, ["estimator", *allowed])
     for k, types in _TYPES.items():
@@ -59,10 +63,6 @@ def estimation_options(cfg: Mapping, model: Model | None = None) -> tuple[str, d
     if "process_noise" in table:
         table["process_noise"] = _process_noise(table["process_noise"], model)
     return estimator, table
-
-
-def _name(fn) -> str:
-    return OUTPUT_ERROR if fn is estimate else FILTER_ERROR
 
 
 def _schedule(sched):

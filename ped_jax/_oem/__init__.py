@@ -5,7 +5,8 @@
 re-estimated between steps); ``_solve`` runs the stages of a schedule (decoupled, then
 coupled); ``_jacobian`` and ``_structured`` give the sensitivities by forward-mode
 autodiff through the scan; ``_per_maneuver`` the initial states and biases;
-``_assemble`` makes the :class:`EstimationResult`; ``_estimate`` is the entry point;
+``_assemble`` makes the :class:`EstimationResult`; ``_estimate`` is the entry point and
+``_options`` its options object (shared with ``estimate_batch``, the CLI and the seam);
 ``_simulate`` and ``_equation_error`` the simulation and the regression start values.
 
 May import: ``ped_jax._results``, ``ped_jax._model``, ``ped_jax._data`` and the top-level

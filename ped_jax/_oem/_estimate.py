@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 from collections.abc import Iterable, Mapping, Sequence
 
 import jax
@@ -15,29 +14,31 @@ from .._model._coupling import Coupling, resolve_coupling
 from .._model._model import Model
 from .._results._results import EstimationResult
 from ._assemble import to_result
+from ._options import (  # noqa: F401  (the filter error method imports METHOD_ALIASES and _start_value here)
+    DEFAULT_MAX_ITERATIONS,
+    METHOD_ALIASES,
+    OutputErrorOptions,
+    ScheduleSpec,
+)
+from ._options import start_value as _start_value  # noqa: F401
 from ._per_maneuver import layout
 from ._problem import (
     Problem,
     Transform,
     check_coupling,
-    check_method,
     make_transform,
     measured_channels,
     prepare,
     transform_kinds,
 )
 from ._solve import ScheduleData, solve_jit
-from ._stage import SOLVERS, Settings
-from ._structured import check_jacobian, make_sparsity
+from ._stage import Settings
+from ._structured import make_sparsity
 
 logger = logging.getLogger("ped_jax")
 
-_COVARIANCES = ("diagonal", "full")
 DEFAULT_DECOUPLED_ITERATIONS = 4
-DEFAULT_MAX_ITERATIONS = 20
 MAX_HISTORY = 2 ** 16  # rows of history a run may record: far beyond any OEM's needs
-
-ScheduleSpec = Sequence[tuple[Coupling | str | Iterable[Iterable[str]], int]]
 
 
 # -- setting up ----------------------------------------------------------------------
@@ -84,24 +85,6 @@ def schedule_data(schedule, n_states: int) -> ScheduleData:
     return ScheduleData(KO, iters, np.int64(len(schedule)))
 
 
-@dataclasses.dataclass(frozen=True)
-class _Options:
-    start: Mapping[str, float] | None
-    fixed: Sequence[str]
-    schedule: object
-    method: str
-    covariance: str
-    integrator: str
-    max_iterations: int
-    rtol: float
-    divergence_factor: float
-    initial_states: object
-    output_biases: object
-    state_biases: object
-    R_per_maneuver: bool
-    jacobian: str = "dense"
-
-
 def _as_maneuvers(maneuvers) -> tuple[Maneuver, ...]:
     if isinstance(maneuvers, Maneuver):
         return (maneuvers,)
@@ -146,49 +129,13 @@ def resolve_schedule(model: Model, schedule, maneuvers: Sequence[Maneuver], max_
     return tuple(out)
 
 
-def _start_value(name: str, v) -> float:
-    """A start value: a real, finite number (a Python, NumPy or JAX scalar)."""
-    if isinstance(v, bool) or np.ndim(v) != 0 or np.iscomplexobj(v):
-        raise ValueError(f"start[{name!r}]: expected a finite number, got {v!r}")
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        raise ValueError(f"start[{name!r}]: expected a finite number, got {v!r}") from None
-    if not math.isfinite(x):
-        raise ValueError(f"start[{name!r}]: expected a finite number, got {v!r}")
-    return x
-
-
-METHOD_ALIASES = {"gn": "gauss-newton", "lm": "levenberg-marquardt"}
-
-
-def _check_options(o: _Options) -> None:
-    if o.method not in SOLVERS:
-        raise ValueError(f"method: {o.method!r} is not one of {list(SOLVERS)} (or {list(METHOD_ALIASES)})")
-    if o.covariance not in _COVARIANCES:
-        raise ValueError(f"covariance: {o.covariance!r} is not one of {list(_COVARIANCES)}")
-    mi = o.max_iterations
-    if isinstance(mi, bool) or not isinstance(mi, (int, np.integer)) or mi < 1:
-        raise ValueError(f"max_iterations: must be an integer >= 1, got {mi!r}")
-    if isinstance(o.rtol, bool) or not isinstance(o.rtol, (int, float, np.floating)) or not 0 < float(o.rtol) < 1:
-        raise ValueError(f"rtol: must be a number in (0, 1), got {o.rtol!r}")
-    check_method(o.integrator)
-    check_jacobian(o.jacobian)
-
-
-def _setup(model, maneuvers, o: _Options, structure_key=None) -> tuple[Setup, list]:
+def _setup(model, maneuvers, o: OutputErrorOptions, structure_key=None) -> tuple[Setup, list]:
     """The checked problem and its data; ``structure_key``: the model's, when the caller has it."""
     if not isinstance(model, Model):
         raise TypeError(f"model: expected a ped_jax.Model, got {type(model).__name__}")
     maneuvers = _as_maneuvers(maneuvers)
-    names = model.parameter_names
-    if o.start is not None and not isinstance(o.start, Mapping):
-        raise TypeError(f"start: expected a mapping name -> value, got {type(o.start).__name__}")
-    start = {n: _start_value(n, v) for n, v in dict(o.start or {}).items()}
-    fixed = [o.fixed] if isinstance(o.fixed, str) else list(o.fixed or ())
-    if isinstance(o.method, str):
-        o = dataclasses.replace(o, method=METHOD_ALIASES.get(o.method, o.method))
-    _check_options(o)
+    o = o.checked()
+    names, start, fixed = model.parameter_names, o.start, o.fixed
     sched = resolve_schedule(model, o.schedule, maneuvers, int(o.max_iterations))
     data = prepare(model, maneuvers, o.divergence_factor)
 
@@ -308,7 +255,9 @@ def estimate(
             groups (a parameter moves only the states of the groups whose
             equations it enters), the same values at a lower cost when decoupled.
     """
-    o = _Options(start, fixed, schedule, method, covariance, integrator, max_iterations, rtol,
-                 divergence_factor, initial_states, output_biases, state_biases, R_per_maneuver,
-                 jacobian)
+    o = OutputErrorOptions(
+        start=start, fixed=fixed, schedule=schedule, method=method, initial_states=initial_states,
+        output_biases=output_biases, state_biases=state_biases, covariance=covariance,
+        R_per_maneuver=R_per_maneuver, integrator=integrator, max_iterations=max_iterations, rtol=rtol,
+        divergence_factor=divergence_factor, jacobian=jacobian)
     return run_setup(*_setup(model, maneuvers, o))
