@@ -103,7 +103,7 @@ def test_batch_bad_input(spread):
 
 _SHARDED = """
 import sys
-sys.path.insert(0, {tests!r})
+sys.path[:0] = [{tests!r}, {tests!r} + "/batch"]
 import jax, numpy as np
 from ped_jax._seam import estimate_batch_rounds
 from test_batch import START, _spread
