@@ -47,6 +47,13 @@ class Spec:
     method: str
     off_diagonal: tuple[tuple[str, int, int], ...] = ()  # a full F: (name, row, column) below the diagonal
     form: str = "steady-state"  # or "extended": the time-varying filter (:mod:`ped_jax._fem._extended`)
+    n_extra: int = 0  # free per-maneuver parameters (initial states, biases), after ``free`` in θ
+    maneuver_free: tuple[str, ...] = dataclasses.field(default=(), compare=False, hash=False)  # their names
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The names of θ's entries, in order: ``free``, then the qualified per-maneuver ones."""
+        return self.free + self.maneuver_free
 
     def split(self, theta, fixed_values):
         """(model parameter dict, F (nx, nx), diagonal of R) from the free and fixed vectors."""
@@ -75,13 +82,14 @@ def _run(spec: Spec, theta, fixed_values, data) -> list[Run]:
     p, F, Rd = spec.split(theta, fixed_values)
     out = []
     for d in data:
-        flt = steady_filter(spec.model, p, F, jnp.diag(Rd), d.x0, d.U[0], d.h)
+        x0, out_bias, state_bias = d.pick(theta)  # the maneuver's initial state and biases, free or fixed
+        flt = steady_filter(spec.model, p, F, jnp.diag(Rd), x0, d.U[0], d.h)
         if spec.form == "extended":
             nu, G, kc, finite = extended_innovations(spec.model, spec.method, p, F, jnp.diag(Rd), flt.P,
-                                                     d.x0, d.U, d.Z, d.h)
+                                                     x0, d.U, d.Z, d.h, out_bias, state_bias)
             out.append(Run(flt, nu, G, finite & (kc <= 1.0)))
         else:
-            nu, _, finite = innovations(spec.model, spec.method, p, flt.K, d.x0, d.U, d.Z, d.h)
+            nu, _, finite = innovations(spec.model, spec.method, p, flt.K, x0, d.U, d.Z, d.h, out_bias, state_bias)
             out.append(Run(flt, nu, flt.G, finite))
     return out
 

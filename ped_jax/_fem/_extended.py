@@ -24,8 +24,11 @@ def value_and_jacfwd(fn, x):
     return jax.vmap(pushfwd, out_axes=(None, -1))(jnp.eye(x.shape[0], dtype=x.dtype))
 
 
-def extended_innovations(model: Model, method: str, p, F, R, P0, x0, U, Z, h):
+def extended_innovations(model: Model, method: str, p, F, R, P0, x0, U, Z, h, out_bias=0.0, state_bias=0.0):
     """ν_k (N, ny), G_k = C_k P_k C_kᵀ + R (N, ny, ny), the largest diag(K_k C_k), and finiteness.
+
+    ``out_bias``, ``state_bias``: the maneuver's output and state-equation biases (constants: they
+    leave the linearisation as it is).
 
     Correction in Joseph form, P⁺ = (I - KC) P (I - KC)ᵀ + K R Kᵀ, which keeps P⁺
     symmetric and positive semi-definite in floating point.
@@ -35,13 +38,13 @@ def extended_innovations(model: Model, method: str, p, F, R, P0, x0, U, Z, h):
     Q = F @ F.T
 
     def f(x, y, u):
-        return jnp.asarray(model.state_fn(x, u, p))
+        return jnp.asarray(model.state_fn(x, u, p)) + state_bias
 
     def body(carry, xs):
         x_pred, P = carry
         u0, u1, z = xs
         y, C = value_and_jacfwd(lambda x: jnp.asarray(model.output_fn(x, u0, p)), x_pred)
-        nu = z - y
+        nu = z - y - out_bias
         G = C @ P @ C.T + R
         G = 0.5 * (G + G.T)
         K = jnp.linalg.solve(G, C @ P).T

@@ -163,19 +163,20 @@ def steady_filter(model: Model, p, F, R, x0, u0, h) -> Filter:
     return Filter(Phi, C, P, G, K, err, jnp.where(jnp.isfinite(rho), rho, jnp.inf), ok)
 
 
-def innovations(model: Model, method: str, p, K, x0, U, Z, h):
-    """ν_k = z_k - g(x̃_k, u_k), x̂_k = x̃_k + K ν_k, x̃_{k+1} = RK step of f from x̂_k.
+def innovations(model: Model, method: str, p, K, x0, U, Z, h, out_bias=0.0, state_bias=0.0):
+    """ν_k = z_k - g(x̃_k, u_k) - b_y, x̂_k = x̃_k + K ν_k, x̃_{k+1} = RK step of f + b_x from x̂_k.
 
     The prediction is the estimator's own integrator step (u linear over the interval);
-    with K = 0 it is the output error method's simulation.  Returns ν (N, ny), the
-    predicted states x̃ (N, nx), and whether every value stayed finite.
+    with K = 0 it is the output error method's simulation.  ``out_bias`` b_y and
+    ``state_bias`` b_x: the maneuver's output and state-equation biases (zero: none).
+    Returns ν (N, ny), the predicted states x̃ (N, nx), and whether every value stayed finite.
     """
     def f(x, y, u):
-        return jnp.asarray(model.state_fn(x, u, p))
+        return jnp.asarray(model.state_fn(x, u, p)) + state_bias
 
     def body(x_pred, xs):
         u0, u1, z = xs
-        nu = z - jnp.asarray(model.output_fn(x_pred, u0, p))
+        nu = z - jnp.asarray(model.output_fn(x_pred, u0, p)) - out_bias
         x_corr = x_pred + K @ nu
         x_next = integrator_step(method, f, x_corr, h, u0, u1, x_corr, x_corr)
         return x_next, (nu, x_pred)

@@ -1,0 +1,192 @@
+"""From the filter error iteration's arrays to an :class:`EstimationResult` (on the host, NumPy).
+
+The R entries are estimated with θ and F but reported as R, like the output error method's;
+the per-maneuver parameters (initial states, biases) are reported as the output error method
+reports them (``maneuver_params``, ``maneuver_std``, the history's ``maneuver_params``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .._oem._assemble import _singular
+from .._oem._per_maneuver import qualified
+from .._oem._problem import split_qualified
+from .._results._filter_info import FilterInfo
+from .._results._residuals import covariance, diagnose
+from .._results._results import EstimationResult, History, StageRecord
+from .._status import Status
+from ._solve import CONVERGED, NO_DESCENT, UNUSABLE_START
+from ._solve import MAX_ITERATIONS as MAX_ITERATIONS_CODE
+
+F_ZERO = 1e-6
+"""An F entry below this fraction of its start value counts as 0 (on its bound)."""
+KC_MARGIN = 1e-6
+"""diag(KC) within this of 1 counts as the constraint diag(KC) <= 1 being active."""
+
+
+def failure(flts, finite, names, extended=False) -> tuple[Status, str]:
+    """Why the filter is unusable at a point: the status and the words."""
+    for m, f, fin in zip(names, flts, finite):
+        err = float(f.riccati_error)
+        if not err <= 1e-8:
+            how = f"relative residual {err:.3g}" if np.isfinite(err) else "the doubling iteration overflowed"
+            return Status.SINGULAR, (f"maneuver {m!r}: the Riccati equation has no converged solution ({how}; "
+                                     "an unstable model needs process noise in its unstable states)")
+        if not bool(np.isfinite(np.asarray(f.K)).all()):
+            return Status.SINGULAR, f"maneuver {m!r}: the Kalman gain is not finite"
+        if not float(f.spectral_radius) < 1.0:
+            return Status.DIVERGED, (f"maneuver {m!r}: the gain does not stabilise the filter (spectral radius "
+                                     f"of Φ(I - KC) {float(f.spectral_radius):.4f} >= 1)")
+        if not bool(fin):
+            return Status.DIVERGED, f"maneuver {m!r}: the innovations are not finite" + (
+                " or a correction overshoots its measurement (diag(KC) > 1)" if extended else "")
+    return Status.SINGULAR, "the innovation covariance is not positive definite"
+
+
+def from_iteration(model, ms, su, out, max_iterations, data) -> EstimationResult:
+    """The host's reading of one member's :class:`Iteration` (fetched, NumPy): status, words and the result.
+
+    ``su``: the problem's :class:`~ped_jax._fem._estimate._Setup`."""
+    rows = int(out.rows)
+    hist = [(np.asarray(out.theta[k]), float(out.cost[k])) for k in range(rows)]
+    code, it = int(out.status), max(rows - 1, 0)
+    ok = bool(out.usable)
+    status, why = {CONVERGED: (Status.CONVERGED, ""), MAX_ITERATIONS_CODE: (Status.MAX_ITERATIONS, ""),
+                   NO_DESCENT: (Status.MAX_ITERATIONS, "no step along the Gauss-Newton direction lowered the cost"),
+                   }.get(code, (None, ""))
+    if code == UNUSABLE_START or not ok:
+        status, why = failure(out.filters, out.finite, [m.name for m in ms], su.spec.form == "extended")
+    M = np.asarray(out.information) if ok else None
+    return _result(model, ms, su, out.innovations, out.filters, M, hist, it, (status, why), max_iterations, data)
+
+
+def _bounds(spec, names, pub, theta, theta0, M, status, why):
+    """CR bounds of the public entries (θ, F, per-maneuver) from the information M over all of ``names``
+    (R included, its block then dropped): (covariance, information, removed, on_bounds, status, why)."""
+    n = len(pub)
+    free = tuple(names[i] for i in pub)
+    diagonal = {f"F_{s}" for s in spec.noisy}
+    # An F entry that fell to a negligible fraction of its start sits on its bound 0: that state has no
+    # process noise the data can see; like any parameter on a bound it gets no CR bound.
+    on_bounds = {f: "lower bound 0" for i, f in enumerate(free)
+                 if f in diagonal and theta[i] <= F_ZERO * max(theta0[i], 1e-300)}
+    cov, info, removed = np.full((n, n), np.nan), np.full((n, n), np.nan), {}
+    if M is None:
+        return cov, info, removed, on_bounds, status, why
+    removed = {f: "on its lower bound 0: the CR bound does not apply" for f in on_bounds}
+    keep = [i for i, f in enumerate(names) if f not in removed]
+    singular = _singular(tuple(names[i] for i in keep), M[np.ix_(keep, keep)])
+    removed.update({f: "singular information matrix: not identifiable" for f in singular})
+    keep = np.array([i for i, f in enumerate(names) if f not in removed], dtype=int)
+    if keep.size:  # the bounds of θ, F and the per-maneuver parameters with R estimated too: their block of M⁻¹
+        full = np.full(M.shape, np.nan)
+        full[np.ix_(keep, keep)] = covariance(M[np.ix_(keep, keep)])
+        cov = full[np.ix_(pub, pub)]
+        info = np.linalg.inv(cov) if np.all(np.isfinite(cov)) else info
+    rset = set(names) - set(free)
+    removed = {f: w for f, w in removed.items() if f not in rset}
+    singular = [f for f in removed if f not in on_bounds]
+    if singular and status is Status.CONVERGED:
+        status, why = Status.SINGULAR, "not identifiable: " + ", ".join(singular)
+    return cov, info, removed, on_bounds, status, why
+
+
+def _message(model, spec, tr, values, status, why, it, on_bounds, kc) -> str:
+    """The result's message: the status, then what the estimate's noise and filter say."""
+    text = "filter error method: " + status.message if not why else f"filter error method: {status.value}: {why}"
+    if status is Status.CONVERGED:
+        text += f" after {it} iterations"
+    low = [o for o in model.outputs if f"R_{o}" in spec.free
+           and values[f"R_{o}"] <= 1.001 * float(tr.lo[spec.free.index(f"R_{o}")])]
+    if low:
+        text += ("; the measurement noise of " + ", ".join(low) + " is at its floor (not separable from the "
+                 "process noise in these data)")
+    if on_bounds:
+        text += "; no process noise found in " + ", ".join(n[2:] for n in on_bounds) + " (F on its bound 0)"
+    if any(k > 1.0 for k in kc):
+        text += f"; diag(KC) reaches {max(kc):.3f} > 1: a correction overshoots its measurement"
+    return text
+
+
+def _history(model, spec, rows, pub) -> History:
+    """One row per accepted iterate; det R of the measurement noise R."""
+    names = spec.names
+    rix = [spec.free.index(f"R_{o}") for o in model.outputs if f"R_{o}" in spec.free]
+    thetas = np.array([r[0][pub] for r in rows])
+    k, nm = len(thetas), len(pub) - spec.n_extra
+    return History(iteration=np.arange(k), stage=np.zeros(k, int), coupling=("filter error",) * k,
+                   cost=np.array([r[1] for r in rows]),
+                   det_R=np.array([np.prod(r[0][rix]) for r in rows]),
+                   step_norm=np.r_[0.0, np.linalg.norm(np.diff(thetas, axis=0), axis=1)],
+                   params={names[pub[i]]: thetas[:, i] for i in range(nm)},
+                   maneuver_params={names[pub[i]]: thetas[:, i] for i in range(nm, len(pub))})
+
+
+def _per_maneuver(su, values, std_of) -> tuple[dict, dict]:
+    """(maneuver -> name -> value, maneuver -> name -> CR std) of the per-maneuver parameters."""
+    params = {m: {n: values.get(qualified(n, m), v) for n, v in vals.items()} for m, vals in su.maneuver_values.items()}
+    std = {m: {} for m in su.maneuver_values}
+    for q in su.spec.maneuver_free:
+        name, m = split_qualified(q)
+        std[m][name] = std_of[q]
+    return params, std
+
+
+def _result(model, ms, su, nus, flts, M, rows, it, status_why, max_iterations, data) -> EstimationResult:
+    """The estimation result; ``rows`` are the accepted iterates (θ, cost): the first is the start,
+    the last the solution (the iteration's first step always accepts the start)."""
+    spec, names = su.spec, su.spec.names
+    rset = {f"R_{o}" for o in model.outputs}
+    pub = [i for i, n in enumerate(names) if n not in rset]
+    n_model = len(pub) - spec.n_extra
+    free, mfree = tuple(names[i] for i in pub[:n_model]), spec.maneuver_free
+    theta, theta0 = rows[-1][0][pub], rows[0][0][pub]
+    values = {**su.values, **dict(zip(names, rows[-1][0].tolist()))}
+    cov, info, removed, on_bounds, status, why = _bounds(spec, names, pub, theta, theta0, M, *status_why)
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(std, std)
+        rel = 100.0 * std / np.abs(theta)
+    np.fill_diagonal(corr, 1.0)
+    kc = tuple(float(np.max(np.diag(np.asarray(f.K) @ np.asarray(f.C)))) if f.K.size else 0.0 for f in flts)
+    text = _message(model, spec, su.tr, values, status, why, it, on_bounds, kc)
+    params = {n: values[n] for n in model.parameter_names + tuple(f"F_{s}" for s in spec.noisy)
+              + tuple(e[0] for e in spec.off_diagonal)}
+    m_params, m_std = _per_maneuver(su, values, dict(zip(mfree, std[n_model:].tolist())))
+    es = tuple(np.asarray(nu) for nu in nus)
+    result = EstimationResult(
+        model=model.name, free=free, fixed=spec.fixed, params=params, start=dict(zip(free, theta0.tolist())),
+        std=dict(zip(free, std[:n_model].tolist())), rel_std_pct=dict(zip(free, rel[:n_model].tolist())),
+        maneuver_free=mfree, maneuver_params=m_params, maneuver_std=m_std,
+        maneuver_start={m: dict(v) for m, v in su.maneuver_values.items()}, correlation=corr,
+        information=info, R=np.diag([values[f"R_{o}"] for o in model.outputs]),
+        outputs=model.outputs, maneuvers=tuple(m.name for m in ms), residuals=es,
+        model_outputs=tuple(np.asarray(d.Z) - e for d, e in zip(data, es)), iterations=it,
+        history=_history(model, spec, rows, pub),
+        stages=(StageRecord("filter error", (), max_iterations, it, status.value, text),),
+        coupling="filter error", status=status, message=text, maneuver_std_corrected={m.name: {} for m in ms},
+        cr_removed=removed, on_bounds=on_bounds, residual_diagnostics=diagnose(es, model.outputs, min(m.dt for m in ms)),
+    )
+    return dataclasses.replace(result, filter=_filter_info(model, spec, params, flts, kc))
+
+
+def _filter_info(model, spec, params, flts, kc) -> FilterInfo:
+    return FilterInfo(
+        form=spec.form, states=model.states, process_noise=spec.noisy,
+        F=_F_matrix(model, spec, params), gain=tuple(np.asarray(f.K) for f in flts),
+        prediction_covariance=tuple(np.asarray(f.P) for f in flts),
+        innovation_covariance=tuple(np.asarray(f.G) for f in flts),
+        riccati_error=tuple(float(f.riccati_error) for f in flts),
+        spectral_radius=tuple(float(f.spectral_radius) for f in flts), kc_max=kc,
+        kc_active=any(k >= 1.0 - KC_MARGIN for k in kc),
+    )
+
+
+def _F_matrix(model, spec, params) -> np.ndarray:
+    F = np.diag([params.get(f"F_{s}", 0.0) for s in model.states])
+    for name, i, j in spec.off_diagonal:
+        F[i, j] = params[name]
+    return F
