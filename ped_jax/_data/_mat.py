@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ._channels import _build, _check_names, _sample_row, _units
 from ._derived import Columns, Derived, compute, derived_map
-from ._io import _build, _check_names, _sample_row, _source, _units, read_head
+from ._files import _source, read_head
 from ._maneuver import Maneuver
 
 __all__ = ["load_mat"]
