@@ -36,7 +36,7 @@ def test_from_arrays_keeps_no_view_of_the_callers_array():
 @pytest.mark.parametrize("kw,name", [
     ({"initial_states": ["q"]}, "x0_q"),
     ({"output_biases": ["alpha"]}, "bias_alpha"),
-    ({"state_biases": ["q"]}, "bias_q_dot"),
+    ({"state_biases": ["q"]}, "dot_bias_q"),
 ])
 def test_model_parameter_named_like_a_per_maneuver_one_is_refused(kw, name):
     field, target = next(iter(kw.items()))
@@ -113,14 +113,27 @@ def test_the_same_estimate_twice_is_bit_identical():
     np.testing.assert_array_equal(a.residuals[0], b.residuals[0])
 
 
-def test_two_per_maneuver_parameters_of_one_name_are_refused():
+def test_an_output_bias_and_a_state_bias_never_share_a_name():
+    """Output q_dot's bias and state q's were both 'bias_q_dot' (refused); now bias_q_dot and dot_bias_q."""
     model = pj.LinearModel(("alpha", "q"), ("de",), ("alpha", "q_dot"), dict(H.STABLE_TRUTH),
                            F=[["Za", 1.0], ["Ma", "Mq"]], G=[["Zde"], ["Mde"]], H=[[1.0, 0.0], [0.0, 1.0]])
     man = H.stable_maneuver(n=50)
     man = pj.Maneuver(man.time, man.inputs, {**man.outputs, "q_dot": man["q"]})
-    with pytest.raises(ValueError, match=r"state_biases: 'q' creates the per-maneuver parameter 'bias_q_dot', "
-                                         r"which output_biases 'q_dot' creates too"):
-        pj.estimate(model, man, output_biases=["q_dot"], state_biases=["q"], schedule=[("coupled", 2)])
+    r = pj.estimate(model, man, output_biases=["q_dot"], state_biases=["q"], schedule=[("coupled", 2)],
+                    start={"bias_q_dot": 1e-3, "dot_bias_q": -1e-3})
+    assert set(r.maneuver_start[r.maneuvers[0]]) == {"bias_q_dot", "dot_bias_q"}
+    assert r.maneuver_start[r.maneuvers[0]] == {"bias_q_dot": 1e-3, "dot_bias_q": -1e-3}
+    assert set(r.maneuver_free) == {f"bias_q_dot[{r.maneuvers[0]}]", f"dot_bias_q[{r.maneuvers[0]}]"}
+
+
+def test_a_state_bias_given_by_its_old_name_is_refused_with_the_new_one():
+    man = H.stable_maneuver(n=50)
+    with pytest.raises(ValueError, match=r"^start: 'bias_q_dot' is the old name of the bias of state 'q'\'s "
+                                         r"equation; it is now 'dot_bias_q'$"):
+        pj.estimate(H.stable_model(), man, state_biases=["q"], start={"bias_q_dot": 0.0})
+    with pytest.raises(ValueError, match=r"^fixed: 'bias_q_dot\[m1\]' is the old name .* now 'dot_bias_q\[m1\]' "
+                                         r"\(with state_biases=\['q'\]\)$"):
+        pj.estimate(H.stable_model(), man.with_outputs({}, name="m1"), fixed=["bias_q_dot[m1]"])
 
 
 def test_importing_ped_jax_limits_openblas_to_one_thread_unless_the_user_chose():

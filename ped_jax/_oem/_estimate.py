@@ -241,7 +241,7 @@ def estimate(
             ``Maneuver.initial_state``.
         output_biases: outputs with a per-maneuver bias ``bias_<output>`` added
             (a sensor offset); start 0 or the value given.
-        state_biases: states with a per-maneuver bias ``bias_<state>_dot`` added to
+        state_biases: states with a per-maneuver bias ``dot_bias_<state>`` added to
             their state equation (a trim error); start 0 or the value given.
         covariance: measurement noise covariance R, ``"diagonal"`` or ``"full"``.
         R_per_maneuver: one R per maneuver instead of a common one.

@@ -64,7 +64,7 @@ class EstimationOptions:
     output_biases: PerManeuver = None
     """Outputs with a per-maneuver bias ``bias_<output>`` (or output -> start value)."""
     state_biases: PerManeuver = None
-    """States with a per-maneuver bias added to their equation, a trim error (or state -> start value)."""
+    """States with a per-maneuver bias ``dot_bias_<state>`` in their equation, a trim error (or state -> start)."""
 
     @classmethod
     def names(cls) -> tuple[str, ...]:

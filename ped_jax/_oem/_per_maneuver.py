@@ -1,8 +1,17 @@
 """Per-maneuver parameters: initial states and biases, free or fixed.
 
 Each maneuver has its own ``x0_<state>`` (initial state), ``bias_<output>``
-(added to an output: a sensor offset) and ``bias_<state>_dot`` (added to a state
-equation: a trim error).  Their qualified names are ``name[maneuver]``.
+(added to an output: a sensor offset) and ``dot_bias_<state>`` (added to a state's
+equation, the derivative: a trim error).  Their qualified names are ``name[maneuver]``.
+
+The three kinds differ in their first letters (``x0_``, ``bias_``, ``dot_bias_``), so
+no two per-maneuver parameters can have one name, whatever the states and outputs are
+called: a channel name may be any string, so a scheme that puts the distinction after
+the channel's name cannot promise that.  Before, a state's bias was ``bias_<state>_dot``,
+and output ``q_dot``'s bias and state ``q``'s were both ``bias_q_dot``; a start or fixed
+value given by the old name is refused with the new one (:func:`_check_old_names`), and
+:meth:`ped_jax.EstimationResult.from_json` renames them in documents written before.  A
+model parameter named like a per-maneuver one is refused (:func:`_check_clashes`).
 """
 
 from __future__ import annotations
@@ -19,6 +28,20 @@ from ._problem import ManeuverData
 
 def qualified(name: str, maneuver: str) -> str:
     return f"{name}[{maneuver}]"
+
+
+def state_bias_name(state: str) -> str:
+    """The per-maneuver bias of ``state``'s equation: ``dot_bias_<state>`` (see the module's docstring)."""
+    return f"dot_bias_{state}"
+
+
+def old_state_bias(name: str, states: Sequence[str]) -> str | None:
+    """The state whose equation's bias ``name`` (plain or qualified) named before, ``bias_<state>_dot``;
+    None if it is no such name."""
+    base = name.split("[", 1)[0] if name.endswith("]") else name
+    if base.startswith("bias_") and base.endswith("_dot") and base[5:-4] in states:
+        return base[5:-4]
+    return None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,8 +91,9 @@ def layout(
     start = dict(start or {})
     fixed = set(fixed)
     created = ([(f"x0_{s}", "initial_states", s) for s in x0s] + [(f"bias_{o}", "output_biases", o) for o in obs]
-               + [(f"bias_{s}_dot", "state_biases", s) for s in sbs])
+               + [(state_bias_name(s), "state_biases", s) for s in sbs])
     _check_clashes(model, created)
+    _check_old_names(model, sbs, obs, start, fixed)
     names = [n for n, _, _ in created]
     if names:
         dup = sorted({m.name for m in maneuvers if [n.name for n in maneuvers].count(m.name) > 1})
@@ -90,7 +114,7 @@ def layout(
               _rms(Y[:, model.states.index(s)])) for s, v in x0s.items()]
             + [(f"bias_{o}", ob, ob_idx, model.outputs.index(o), 0.0 if v is None else v,
                 _rms(Z[:, model.outputs.index(o)])) for o, v in obs.items()]
-            + [(f"bias_{s}_dot", sb, sb_idx, model.states.index(s), 0.0 if v is None else v,
+            + [(state_bias_name(s), sb, sb_idx, model.states.index(s), 0.0 if v is None else v,
                 _rms(Y[:, model.states.index(s)]) / T) for s, v in sbs.items()]
         )
         for name, base, idx, i, default, scale in entries:
@@ -118,21 +142,29 @@ def layout(
 
 
 def _check_clashes(model: Model, created) -> None:
-    """A model parameter named like a per-maneuver one would make start/fixed ambiguous (or two
-    per-maneuver ones alike: output 'q_dot' biased and state 'q' biased are both 'bias_q_dot')."""
-    seen: dict[str, tuple[str, str]] = {}
+    """A model parameter named like a per-maneuver one would make start/fixed ambiguous.  (Two
+    per-maneuver ones cannot share a name: their prefixes differ, see the module's docstring.)"""
     for name, field, target in created:
-        if name in seen:
-            raise ValueError(
-                f"{field}: {target!r} creates the per-maneuver parameter {name!r}, which "
-                f"{seen[name][0]} {seen[name][1]!r} creates too; rename the output or state"
-            )
-        seen[name] = (field, target)
         if name in model.parameters:
             raise ValueError(
                 f"{field}: {target!r} creates the per-maneuver parameter {name!r}, but model "
                 f"{model.name!r} has a parameter {name!r} too; rename the model parameter"
             )
+
+
+def _check_old_names(model: Model, sbs, obs, start, fixed) -> None:
+    """A start or fixed name of a state bias as it was named before (``bias_q_dot``) says its new name,
+    unless it names an output's bias (output ``q_dot``) or a model parameter."""
+    for field, keys in (("start", start), ("fixed", fixed)):
+        for key in keys:
+            base = key.split("[", 1)[0] if key.endswith("]") else key
+            state = old_state_bias(key, model.states)
+            if state is None or base in model.parameters or base[5:] in obs:
+                continue
+            new = state_bias_name(state) + key[len(base):]
+            hint = "" if state in sbs else f" (with state_biases=[{state!r}])"
+            raise ValueError(f"{field}: {key!r} is the old name of the bias of state {state!r}'s equation; "
+                             f"it is now {new!r}{hint}")
 
 
 def _rms(v: np.ndarray) -> float:

@@ -1,6 +1,8 @@
 """Results and reporting: ``EstimationResult``, residual statistics, CR bounds' corrections, summary, modes.
 
-``_results`` holds the result and its history, ``_residuals`` the residual diagnostics
+``_results`` holds the result and its JSON, ``_history`` what the iterations did (the
+per-iteration history, each stage's record), ``_legacy`` the renaming of documents written
+by earlier versions, ``_residuals`` the residual diagnostics
 and the corrections of the Cramér-Rao bounds for coloured residuals, ``_summary`` the
 engineer's text, ``_modal`` the modes of the linearised model with their CR bounds,
 ``_json_check`` the check of a result document, ``_filter_info`` the Kalman filter of a

@@ -1,4 +1,4 @@
-"""Estimation results: status codes, per-iteration history, CR bounds, JSON."""
+"""Estimation results: the estimates, CR bounds and how they were reached (:mod:`._history`), JSON."""
 
 from __future__ import annotations
 
@@ -16,7 +16,9 @@ import numpy as np
 from .._data._io import write_atomic
 from .._status import Status
 from ._filter_info import FilterInfo
+from ._history import History, StageRecord
 from ._json_check import check_document
+from ._legacy import renamed
 from ._residuals import ResidualDiagnostics
 from ._summary import missing_std, summary_text
 
@@ -25,50 +27,6 @@ if TYPE_CHECKING:
     from ._modal import Modes
 
 CORRELATION_FLAG = 0.9
-
-
-@dataclasses.dataclass(frozen=True)
-class History:
-    """One row per accepted iteration (row 0: the start values of the first stage).
-
-    ``params`` holds the free model parameters; ``maneuver_params`` the free per-maneuver
-    ones (initial states, biases), qualified as in ``correlation_names``: ``"x0_q[m1]"``.
-    """
-
-    iteration: np.ndarray
-    stage: np.ndarray
-    coupling: tuple[str, ...]
-    cost: np.ndarray
-    det_R: np.ndarray
-    step_norm: np.ndarray
-    params: dict[str, np.ndarray]
-    maneuver_params: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return int(self.iteration.size)
-
-    def rows(self) -> list[dict]:
-        return [
-            {
-                "iteration": int(self.iteration[k]), "stage": int(self.stage[k]),
-                "coupling": self.coupling[k], "cost": float(self.cost[k]),
-                "det_R": float(self.det_R[k]), "step_norm": float(self.step_norm[k]),
-                "params": {n: float(v[k]) for n, v in self.params.items()},
-            }
-            for k in range(len(self))
-        ]
-
-
-@dataclasses.dataclass(frozen=True)
-class StageRecord:
-    """One stage of the coupling schedule as it ran."""
-
-    coupling: str
-    groups: tuple[tuple[str, ...], ...]
-    max_iterations: int
-    iterations: int
-    status: str  # a Status value (a stage may be "skipped")
-    message: str
 
 
 @dataclasses.dataclass(frozen=True)
@@ -263,13 +221,7 @@ class EstimationResult:
             "residuals": [r.tolist() for r in self.residuals],
             "model_outputs": [y.tolist() for y in self.model_outputs],
             "iterations": self.iterations,
-            "history": {
-                "iteration": self.history.iteration.tolist(), "stage": self.history.stage.tolist(),
-                "coupling": list(self.history.coupling), "cost": self.history.cost.tolist(),
-                "det_R": self.history.det_R.tolist(), "step_norm": self.history.step_norm.tolist(),
-                "params": {k: v.tolist() for k, v in self.history.params.items()},
-                "maneuver_params": {k: v.tolist() for k, v in self.history.maneuver_params.items()},
-            },
+            "history": self.history.to_dict(),
             "stages": [dataclasses.asdict(s) for s in self.stages],
             "coupling": self.coupling, "status": self.status.value, "message": self.message,
             "fallback": self.fallback, "divergence": self.divergence,
@@ -309,7 +261,9 @@ class EstimationResult:
         """Read a result written by :meth:`to_json` (JSON text or a file path).
 
         A file or text that is not such a result raises one ``ValueError`` naming
-        it and what is wrong (truncated, not JSON, not text, a missing key).
+        it and what is wrong (truncated, not JSON, not text, a missing key).  A document
+        written before a state's bias was named ``dot_bias_<state>`` is read with the new
+        names (:mod:`ped_jax._results._legacy`).
         """
         text, where = _json_text(source)
         try:
@@ -323,6 +277,7 @@ class EstimationResult:
         if not isinstance(d, dict) or d.get("format") not in _FORMATS:
             raise ValueError(f"from_json: {where} is not a ped_jax EstimationResult document "
                              f"(expected \"format\": \"{FORMAT}\")")
+        d = renamed(d)  # a state's bias was bias_<state>_dot before issue 27
         check_document(d, where)
         try:
             return cls._from_dict(d)
@@ -335,7 +290,6 @@ class EstimationResult:
     def _from_dict(cls, d: dict) -> EstimationResult:
         arr = lambda v: np.array(v, dtype=np.float64)  # noqa: E731  (None -> nan)
         fl = lambda m: {k: (math.nan if v is None else float(v)) for k, v in m.items()}  # noqa: E731
-        h = d["history"]
         free, maneuver_free = tuple(d["free"]), tuple(d["maneuver_free"])
         n_all = len(free) + len(maneuver_free)
         std, rel, m_std = fl(d["std"]), fl(d["rel_std_pct"]), {m: fl(v) for m, v in d["maneuver_std"].items()}
@@ -359,12 +313,7 @@ class EstimationResult:
             residuals=tuple(arr(r) for r in d["residuals"]),
             model_outputs=tuple(arr(y) for y in d["model_outputs"]),
             iterations=int(d["iterations"]),
-            history=History(
-                iteration=np.array(h["iteration"], dtype=int), stage=np.array(h["stage"], dtype=int),
-                coupling=tuple(h["coupling"]), cost=arr(h["cost"]), det_R=arr(h["det_R"]),
-                step_norm=arr(h["step_norm"]), params={k: arr(v) for k, v in h["params"].items()},
-                maneuver_params={k: arr(v) for k, v in h.get("maneuver_params", {}).items()},
-            ),
+            history=History.from_dict(d["history"]),
             stages=tuple(StageRecord(**{**s, "groups": tuple(tuple(g) for g in s["groups"])}) for s in d["stages"]),
             coupling=d["coupling"], status=Status(d["status"]), message=d["message"],
             fallback=d["fallback"], divergence=d["divergence"],

@@ -74,28 +74,40 @@ _QUALIFIED = re.compile(r"^(.+)\[(.+)\]$")
 
 
 def _reference(r: EstimationResult, reference) -> tuple[dict[str, float], dict[tuple[str, str], float]]:
-    """The reference values of model parameters, and of per-maneuver ones by (maneuver, name)."""
+    """The reference values of model parameters, and of per-maneuver ones by (maneuver, name).
+
+    A per-maneuver parameter is named as ``start=`` names it: plain for every maneuver
+    (``"x0_q"``) or qualified for one (``"x0_q[m1]"``), which wins over the plain name."""
     if reference is None:
         return {}, {}
     if not isinstance(reference, Mapping):
         raise TypeError(f"reference: expected a mapping parameter name -> value, got {type(reference).__name__}")
     from .._data._maneuver import real_number
 
-    ref, m_ref = {}, {}
+    ref, plain, one = {}, {}, {}
     for key, value in reference.items():
         v = real_number(f"reference[{key!r}]", value)
         q = _QUALIFIED.match(key) if isinstance(key, str) else None
         targets = [(m, key) for m, vals in r.maneuver_params.items() if key in vals]
-        if q and q.group(2) in r.maneuver_params and q.group(1) in r.maneuver_params[q.group(2)]:
-            targets = [(q.group(2), q.group(1))]
         if key in r.params:
             ref[key] = v
+        elif q and q.group(2) in r.maneuver_params and q.group(1) in r.maneuver_params[q.group(2)]:
+            one[(q.group(2), q.group(1))] = v
         elif targets:
-            m_ref.update({t: v for t in targets})
+            plain.update({t: v for t in targets})
         else:
+            per = {n: m for m, vals in r.maneuver_params.items() for n in vals}
+            example = next(iter(per.items()), None)
+            base = q.group(1) if q else key
+            if isinstance(base, str) and re.fullmatch(r"bias_.+_dot", base) and f"dot_bias_{base[5:-4]}" in per:
+                new = f"dot_bias_{base[5:-4]}" + (f"[{q.group(2)}]" if q else "")
+                raise ValueError(f"reference: {key!r} is the old name of the bias of state {base[5:-4]!r}'s "
+                                 f"equation; it is now {new!r}")
             raise ValueError(f"reference: {key!r} is not a parameter of this result (parameters: "
-                             f"{', '.join(list(r.params) + list(r.maneuver_free))})")
-    return ref, m_ref
+                             f"{', '.join(list(r.params) + list(per))}" + (
+                                 f"; a per-maneuver one plain, or qualified: '{example[0]}[{example[1]}]'"
+                                 if example else "") + ")")
+    return ref, plain | one
 
 
 def _offsets(value: float, ref: float | None, sd: float | None) -> str:

@@ -7,8 +7,8 @@ import ped_jax as pj
 import helpers as H
 
 PLANTED = {
-    "m1": {"x0_alpha": 0.012, "x0_q": -0.03, "bias_q_dot": 0.04, "bias_alpha": 0.003},
-    "m2": {"x0_alpha": -0.008, "x0_q": 0.02, "bias_q_dot": -0.025, "bias_alpha": -0.002},
+    "m1": {"x0_alpha": 0.012, "x0_q": -0.03, "dot_bias_q": 0.04, "bias_alpha": 0.003},
+    "m2": {"x0_alpha": -0.008, "x0_q": 0.02, "dot_bias_q": -0.025, "bias_alpha": -0.002},
 }
 
 
@@ -20,7 +20,7 @@ def _planted_maneuver(name, n, amplitude):
     p = H.STABLE_TRUTH
     truth = pj.LinearModel(("alpha", "q"), ("de", "one"), ("alpha", "q"), {},
                            F=[[p["Za"], 1.0], [p["Ma"], p["Mq"]]],
-                           G=[[p["Zde"], 0.0], [p["Mde"], v["bias_q_dot"]]])
+                           G=[[p["Zde"], 0.0], [p["Mde"], v["dot_bias_q"]]])
     blank = pj.Maneuver(t, {"de": de, "one": np.ones(n)}, {},
                         initial_state={"alpha": v["x0_alpha"], "q": v["x0_q"]})
     sim = pj.simulate(truth, blank)
@@ -50,7 +50,7 @@ def test_planted_initial_states_and_biases_are_recovered(maneuvers, method):
     assert set(r.params) == set(H.STABLE_TRUTH) and set(r.std) == set(H.STABLE_TRUTH)
     assert "x0_q[m2]" in r.maneuver_free and "x0_q[m2]" in r.correlation_names
     assert r.correlation.shape == (5 + 8, 5 + 8)
-    assert "bias_q_dot" in r.summary() and "m2" in r.summary()
+    assert "dot_bias_q" in r.summary() and "m2" in r.summary()
     back = pj.EstimationResult.from_json(r.to_json())
     assert back.maneuver_params == r.maneuver_params and back.maneuver_std == r.maneuver_std
 

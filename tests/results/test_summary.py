@@ -129,3 +129,39 @@ def test_bad_reference_names_the_argument(stable_result):
         stable_result.summary(reference={"Ma": "-8"})
     with pytest.raises(TypeError, match=r"^reference: expected a mapping"):
         stable_result.summary(reference=[("Ma", -8.0)])
+
+
+def _maneuver_references(text, r):
+    """(maneuver, name) -> the reference cell of the per-maneuver table (None: blank)."""
+    _, _, rows = _block(text, "maneuver")
+    names = [(m, n) for m, vals in r.maneuver_params.items() for n in vals]
+    cells = {(m, n): row[row.index(n, len(m)) + len(n):].split() for (m, n), row in zip(names, rows)}
+    return {k: (c[5] if len(c) > 5 else None) for k, c in cells.items()}
+
+
+def test_reference_names_per_maneuver_parameters_as_start_does(long_names):
+    """Plain for every maneuver, qualified for one (the qualified name wins, in any order), as start=."""
+    r = long_names
+    m1, m2 = r.maneuvers
+    plain = r.summary(reference={"x0_q": 0.001})
+    assert plain == r.summary(reference={f"x0_q[{m1}]": 0.001, f"x0_q[{m2}]": 0.001})
+    assert _maneuver_references(plain, r) == {(m1, "x0_q"): "0.001", (m1, "bias_alpha"): None,
+                                              (m2, "x0_q"): "0.001", (m2, "bias_alpha"): None}
+    for ref in ({f"x0_q[{m2}]": 0.002, "x0_q": 0.001}, {"x0_q": 0.001, f"x0_q[{m2}]": 0.002}):
+        refs = _maneuver_references(r.summary(reference=ref), r)
+        assert (refs[(m1, "x0_q")], refs[(m2, "x0_q")]) == ("0.001", "0.002"), ref
+    # the names start= takes, in one dict: a model parameter, per-maneuver ones plain and qualified
+    refs = _maneuver_references(r.summary(reference={"M_q_per_s": -2.5, "bias_alpha": 0.0, f"x0_q[{m2}]": 0.0}), r)
+    assert refs == {(m1, "x0_q"): None, (m1, "bias_alpha"): "0", (m2, "x0_q"): "0", (m2, "bias_alpha"): "0"}
+    with pytest.raises(ValueError, match=r"^reference: 'x0_alpha' is not a parameter of this result \(parameters: "
+                                         r".*, x0_q, bias_alpha; a per-maneuver one plain, or qualified: "):
+        r.summary(reference={"x0_alpha": 0.0})
+
+
+def test_reference_by_the_old_name_of_a_state_bias_says_the_new_one():
+    man = H.with_noise(H.stable_maneuver(n=60, name="m1"), {"alpha": 2e-4, "q": 5e-4}, seed=3)
+    r = pj.estimate(H.stable_model(), man, state_biases=["q"], schedule=[("coupled", 3)])
+    assert "reference" in r.summary(reference={"dot_bias_q": 0.0, "dot_bias_q[m1 seed 3]": 0.0})
+    with pytest.raises(ValueError, match=r"^reference: 'bias_q_dot\[m1 seed 3\]' is the old name of the bias of "
+                                         r"state 'q'\'s equation; it is now 'dot_bias_q\[m1 seed 3\]'$"):
+        r.summary(reference={"bias_q_dot[m1 seed 3]": 0.0})
