@@ -16,7 +16,6 @@ problem up and reads the solution; :mod:`ped_jax._fem._core` has the maths.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from typing import NamedTuple
@@ -25,11 +24,13 @@ import jax
 import numpy as np
 
 from .._model._model import Model
-from .._oem._estimate import METHOD_ALIASES, _as_maneuvers, _start_value
+from .._oem._estimate import _as_maneuvers
+from .._oem._options import start_value as _start_value
 from .._oem._per_maneuver import layout
 from .._oem._problem import _FREE, _LOWER, Transform, make_transform, prepare, transform_kinds
 from .._results._results import EstimationResult
 from ._core import Spec
+from ._options import FilterErrorOptions
 from ._result import from_iteration
 from ._solve import solve_fem, solve_fem_batch
 
@@ -86,39 +87,26 @@ class _Setup(NamedTuple):
     maneuver_values: dict  # maneuver -> per-maneuver parameter -> start value
 
 
-class _Run(NamedTuple):
-    """The checked iteration options, as the compiled program takes them."""
-
-    method: str
-    full: bool
-    form: str
-    capacity: int  # history rows: a bucket of 64, so that max_iterations is data
-
-
-def setup_problem(model, ms, data, start, fixed, process_noise, integrator, full=False, form="steady-state",
-           per_maneuver=(None, None, None)) -> tuple[_Setup, list]:
+def setup_problem(model, ms, data, o: FilterErrorOptions) -> tuple[_Setup, list]:
     """The checked problem and the maneuvers' data with their per-maneuver parameters placed.
 
-    ``per_maneuver``: (initial_states, output_biases, state_biases) as :func:`ped_jax.estimate` takes them;
-    their free values follow the model's, F's and R's entries in θ (:func:`ped_jax._oem._per_maneuver.layout`).
+    ``o``: the options, checked (:meth:`FilterErrorOptions.checked`).  The per-maneuver parameters'
+    free values follow the model's, F's and R's entries in θ (:func:`ped_jax._oem._per_maneuver.layout`).
     """
     if not isinstance(model, Model):
         raise TypeError(f"model: expected a ped_jax.Model, got {type(model).__name__}")
-    F0 = _noise_starts(model, ms, process_noise)
-    off = off_diagonal_entries(model, tuple(F0)) if full else ()
+    F0 = _noise_starts(model, ms, o.process_noise)
+    off = off_diagonal_entries(model, tuple(F0)) if o.full else ()
     fnames = tuple(f"F_{s}" for s in F0) + tuple(e[0] for e in off)
     clash = [n for n in fnames if n in model.parameters]
     if clash:
         raise ValueError(f"process_noise: the names {clash} are already model parameters")
-    if start is not None and not isinstance(start, Mapping):
-        raise TypeError(f"start: expected a mapping name -> value, got {type(start).__name__}")
-    start = {n: _start_value(n, v) for n, v in dict(start or {}).items()}
-    fixed = [fixed] if isinstance(fixed, str) else list(fixed or ())
+    start, fixed = o.start, o.fixed
     rnames = tuple(f"R_{o}" for o in model.outputs)
     names = model.parameter_names + fnames + rnames
     free_m = tuple(n for n in model.parameter_names if model.parameters[n].free and n not in fixed)
     free_f = tuple(n for n in fnames + rnames if n not in fixed)
-    lay, data, used = layout(model, ms, data, len(free_m) + len(free_f), *per_maneuver, start, fixed)
+    lay, data, used = layout(model, ms, data, len(free_m) + len(free_f), *o.per_maneuver, start, fixed)
     for field, keys in (("start", start), ("fixed", fixed)):
         unknown = [n for n in keys if n not in names and n not in used]
         if unknown:
@@ -142,16 +130,17 @@ def setup_problem(model, ms, data, start, fixed, process_noise, integrator, full
              + (_FREE,) * len(lay.free))
     theta0 = np.concatenate([np.array([values[n] for n in free], dtype=np.float64), lay.start])
     tr, z0 = _transform(model, free_m, free_f, offs, values, R0, theta0, lay)
-    spec = Spec(model, model.structure_key, free, fixed_names, kinds, tuple(F0), integrator, off, form,
+    spec = Spec(model, model.structure_key, free, fixed_names, kinds, tuple(F0), o.integrator, off, o.filter_form,
                 len(lay.free), lay.free)
     fixed_values = np.asarray([values[n] for n in fixed_names], dtype=np.float64)
     relax = tuple(i for i, n in enumerate(free) if n in rnames and n not in start)
     return _Setup(spec, tr, z0, theta0, values, fixed_values, relax, lay.values), data
 
 
-def _setup(model, ms, start, fixed, process_noise, integrator, full=False, form="steady-state") -> _Setup:
+def _setup(model, ms, start, fixed, process_noise, integrator) -> _Setup:
     """:func:`setup_problem` without per-maneuver parameters, on the maneuvers' own data (:mod:`ped_jax._seam`)."""
-    return setup_problem(model, ms, prepare(model, ms, 10.0), start, fixed, process_noise, integrator, full, form)[0]
+    o = FilterErrorOptions(start=start, fixed=fixed, process_noise=process_noise, integrator=integrator).checked()
+    return setup_problem(model, ms, prepare(model, ms, 10.0), o)[0]
 
 
 def _transform(model, free_m, free_f, offs, values, R0, theta0, lay) -> tuple[Transform, np.ndarray]:
@@ -176,23 +165,6 @@ def _transform(model, free_m, free_f, offs, values, R0, theta0, lay) -> tuple[Tr
     join = lambda a, f: np.concatenate([cut(a)[0], f, cut(a)[1]])  # noqa: E731
     tr = Transform(join(tr_m.lo, lo), join(tr_m.hi, np.full(nf, np.inf)), join(tr_m.scale, scale))
     return tr, join(z_m, z_f)
-
-
-def _check_options(method, max_iterations, rtol, integrator, noise_form, filter_form) -> _Run:
-    if noise_form not in ("diagonal", "full"):
-        raise ValueError(f"process_noise_form: {noise_form!r} is not one of ['diagonal', 'full']")
-    if filter_form not in ("steady-state", "extended"):
-        raise ValueError(f"filter_form: {filter_form!r} is not one of ['steady-state', 'extended']")
-    method = METHOD_ALIASES.get(method, method)
-    if method not in ("gauss-newton", "levenberg-marquardt"):
-        raise ValueError(f"method: {method!r} is not one of ['gauss-newton', 'levenberg-marquardt']")
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
-        raise ValueError(f"max_iterations: must be an integer >= 1, got {max_iterations!r}")
-    if isinstance(rtol, bool) or not isinstance(rtol, (int, float)) or not 0 < rtol < 1:
-        raise ValueError(f"rtol: must be a number in (0, 1), got {rtol!r}")
-    if integrator not in ("rk4", "rk2", "euler"):
-        raise ValueError(f"integrator: {integrator!r} is not one of ['rk4', 'rk2', 'euler']")
-    return _Run(method, noise_form == "full", filter_form, 64 * (1 + max_iterations // 64))
 
 
 def estimate_fem(
@@ -255,13 +227,20 @@ def estimate_fem(
         covariance, the CR bounds come from the innovations' Fisher information, and
         ``.filter`` (a :class:`FilterInfo`) holds F, the gain and the filter's checks.
     """
+    return estimate_fem_with(model, maneuvers, FilterErrorOptions(
+        start=start, fixed=fixed, process_noise=process_noise, process_noise_form=process_noise_form,
+        method=method, max_iterations=max_iterations, rtol=rtol, integrator=integrator, filter_form=filter_form,
+        initial_states=initial_states, output_biases=output_biases, state_biases=state_biases))
+
+
+def estimate_fem_with(model: Model, maneuvers, options: FilterErrorOptions) -> EstimationResult:
+    """:func:`estimate_fem` with its options as one object."""
     ms = _as_maneuvers(maneuvers)
-    run = _check_options(method, max_iterations, rtol, integrator, process_noise_form, filter_form)
-    su, data = setup_problem(model, ms, prepare(model, ms, 10.0), start, fixed, process_noise, integrator, run.full,
-                      run.form, (initial_states, output_biases, state_biases))
-    out = solve_fem(su.spec, su.tr, su.z0, su.fixed_values, data, np.int64(max_iterations), np.float64(rtol),
-                    method=run.method, relax=su.relax, capacity=run.capacity)
-    return from_iteration(model, ms, su, jax.device_get(out), int(max_iterations), data)
+    o = options.checked()
+    su, data = setup_problem(model, ms, prepare(model, ms, 10.0), o)
+    out = solve_fem(su.spec, su.tr, su.z0, su.fixed_values, data, np.int64(o.max_iterations), np.float64(o.rtol),
+                    method=o.method, relax=su.relax, capacity=o.capacity)
+    return from_iteration(model, ms, su, jax.device_get(out), int(o.max_iterations), data)
 
 
 def estimate_fem_batch(
@@ -290,24 +269,30 @@ def estimate_fem_batch(
 
     Returns one result per member, in input order.
     """
+    return estimate_fem_batch_with(model, maneuvers, FilterErrorOptions(
+        start=start, fixed=fixed, process_noise=process_noise, process_noise_form=process_noise_form,
+        method=method, max_iterations=max_iterations, rtol=rtol, integrator=integrator, filter_form=filter_form,
+        initial_states=initial_states, output_biases=output_biases, state_biases=state_biases))
+
+
+def estimate_fem_batch_with(model: Model, maneuvers: Sequence, options: FilterErrorOptions) -> list[EstimationResult]:
+    """:func:`estimate_fem_batch` with its options as one object."""
     members = [_as_maneuvers(m) for m in maneuvers]
     if not members:
         raise ValueError("maneuvers: the batch is empty")
     shapes = {tuple(m.n_samples for m in ms) for ms in members}
     if len(shapes) > 1:
         raise ValueError(f"maneuvers: every member needs the same maneuvers' sample counts, got {sorted(shapes)}")
-    run = _check_options(method, max_iterations, rtol, integrator, process_noise_form, filter_form)
-    per_maneuver = (initial_states, output_biases, state_biases)
-    setups, datas = zip(*[setup_problem(model, ms, prepare(model, ms, 10.0), start, fixed, process_noise, integrator,
-                                 run.full, run.form, per_maneuver) for ms in members])
+    o = options.checked()
+    setups, datas = zip(*[setup_problem(model, ms, prepare(model, ms, 10.0), o) for ms in members])
     spec, relax = setups[0].spec, setups[0].relax
     if any(su.spec != spec or su.relax != relax for su in setups):
         raise ValueError("maneuvers: the members do not give the same filter error problem (their channels differ)")
     stack = lambda *xs: np.stack([np.asarray(x) for x in xs])  # noqa: E731
     out = solve_fem_batch(spec, jax.tree_util.tree_map(stack, *[su.tr for su in setups]),
                           stack(*[su.z0 for su in setups]), stack(*[su.fixed_values for su in setups]),
-                          jax.tree_util.tree_map(stack, *datas), np.int64(max_iterations), np.float64(rtol),
-                          method=run.method, relax=relax, capacity=run.capacity)
+                          jax.tree_util.tree_map(stack, *datas), np.int64(o.max_iterations), np.float64(o.rtol),
+                          method=o.method, relax=relax, capacity=o.capacity)
     out = jax.device_get(out)
-    return [from_iteration(model, ms, su, jax.tree_util.tree_map(lambda a, i=i: a[i], out), int(max_iterations), d)
+    return [from_iteration(model, ms, su, jax.tree_util.tree_map(lambda a, i=i: a[i], out), int(o.max_iterations), d)
             for i, (ms, su, d) in enumerate(zip(members, setups, datas))]
