@@ -51,11 +51,11 @@ ABC caches.
 Libraries (the standard library, jax, numpy, equinox, ...; :data:`LIBRARY_ROOTS`)
 are trusted not to change within a process: their functions, classes and
 objects that can be found again by ``module.qualname`` are recorded by that name.
-So is this module's own code (a hook calling :func:`fingerprint` would otherwise
-walk its caches), and so are ped_jax's classes (``Model``, ``Parameter``...): their
-methods are the engine's code, which no fingerprint walks.  Functions are walked
-wherever they live, the built-in models' equations included; a user's subclass of
-``Model`` is walked as any class.
+So is the fingerprint's own code, here and in ``_fingerprint_encoding`` (a hook
+calling :func:`fingerprint` would otherwise walk its caches), and so are ped_jax's
+classes (``Model``, ``Parameter``...): their methods are the engine's code, which no
+fingerprint walks.  Functions are walked wherever they live, the built-in models'
+equations included; a user's subclass of ``Model`` is walked as any class.
 
 Hook: an object whose type defines ``__ped_jax_fingerprint__(self)`` is recorded
 as its type plus the walk of what the hook returns, instead of its attributes.
@@ -80,6 +80,9 @@ changed in place later is seen by the next call only, so compute the key at each
 use (it is cheap).  Attributes reached dynamically (``getattr(mod, name)``) and
 attributes of library modules are not followed.  Objects whose pickle state
 omits something the trace depends on are not distinguished by it.
+
+This module holds the walk (:class:`_Context`); ``_fingerprint_encoding`` the bytes it
+emits: atoms, composite nodes, library names and code objects.
 """
 
 from __future__ import annotations
@@ -87,27 +90,28 @@ from __future__ import annotations
 import builtins
 import copyreg
 import dataclasses
-import dis
 import functools
 import hashlib
-import sys
 import threading
 import types
-import weakref
 from collections.abc import Hashable
 
 import jax
 import numpy as np
 
-__all__ = ["Fingerprint", "fingerprint", "fields_except", "LIBRARY_ROOTS"]
+from ._fingerprint_encoding import (
+    _ATOMS,
+    _MISSING,
+    LIBRARY_ROOTS,
+    _atom,
+    _code_info,
+    _is_library_module,
+    _item,
+    _library_name,
+    _node,
+)
 
-#: Top-level packages whose module-level functions, classes and objects are
-#: recorded by name (``module.qualname``) instead of being walked.
-LIBRARY_ROOTS = frozenset(sys.stdlib_module_names) - {"__main__"} | {
-    "builtins", "jax", "jaxlib", "numpy", "equinox", "optimistix", "lineax",
-    "diffrax", "optax", "scipy", "jaxtyping", "ml_dtypes", "opt_einsum",
-    "typing_extensions", "matplotlib", "pandas",
-}
+__all__ = ["Fingerprint", "fingerprint", "fields_except", "LIBRARY_ROOTS"]
 
 # ped_jax's own classes (Model, LinearModel, Parameter...) are library classes: their methods
 # are the engine's code, fixed within a process like the rest of the engine, which no
@@ -115,8 +119,6 @@ LIBRARY_ROOTS = frozenset(sys.stdlib_module_names) - {"__main__"} | {
 _CLASS_ROOTS = LIBRARY_ROOTS | {"ped_jax"}
 
 _MAX_DEPTH = 100  # nested composite objects; deeper ones fall back to their id
-
-_ATOMS = (type(None), bool, int, float, complex, str, bytes, type(Ellipsis), type(NotImplemented))
 
 # Class-dict entries that never change what a trace does, and would only make
 # re-defined identical classes differ.
@@ -133,7 +135,6 @@ try:
 except ImportError:  # pragma: no cover
     from jax._src.core import Tracer as _TRACER
 
-_MISSING = object()
 _local = threading.local()
 
 
@@ -184,115 +185,6 @@ def fingerprint(obj) -> Hashable:
     fp = Fingerprint(hashlib.sha256(enc).hexdigest())
     fp.pins = tuple(ctx.pins)
     return fp
-
-
-# -- encoding ------------------------------------------------------------------------
-# Every item encodes to self-delimiting bytes: a kind letter, the payload length and
-# the payload.  A composite node's payload is the sha256 of its children's encodings.
-
-
-def _item(kind: bytes, payload: bytes) -> bytes:
-    return b"%s%d:%s" % (kind, len(payload), payload)
-
-
-def _atom(obj) -> bytes:
-    t = type(obj)
-    if t is str:
-        return _item(b"s", obj.encode("utf-8", "surrogatepass"))
-    if t is bytes:
-        return _item(b"b", obj)
-    return _item(t.__name__.encode(), repr(obj).encode())
-
-
-def _node(tag: str, parts) -> bytes:
-    h = hashlib.sha256(tag.encode())
-    for p in parts:
-        h.update(p)
-    return _item(b"#", h.digest())
-
-
-def _library_name(obj, roots=LIBRARY_ROOTS):
-    """(module, qualname) if ``obj`` is a library object found again by that name."""
-    try:
-        mod = getattr(obj, "__module__", None)
-        qn = getattr(obj, "__qualname__", None)
-        if not isinstance(qn, str):
-            qn = getattr(obj, "__name__", None)
-        if not (isinstance(mod, str) and isinstance(qn, str)) or "<" in qn:
-            return None
-        if mod.partition(".")[0] not in roots and mod != __name__:
-            return None
-        o = sys.modules.get(mod)
-        for part in qn.split("."):
-            o = getattr(o, part, _MISSING)
-            if o is _MISSING:
-                return None
-        return (mod, qn) if o is obj else None
-    except Exception:
-        return None
-
-
-def _is_library_module(m) -> bool:
-    return getattr(m, "__name__", "").partition(".")[0] in LIBRARY_ROOTS
-
-
-# -- code objects (immutable: cached across calls) --------------------------------------
-
-# id(code) -> (weakref to the code, encoding, global refs); entries leave with the code.
-_CODE_CACHE: dict[int, tuple] = {}
-_LOADS = frozenset({"LOAD_GLOBAL", "LOAD_NAME"})
-_ATTRS = frozenset({"LOAD_ATTR", "LOAD_METHOD"})
-
-
-def _code_info(code: types.CodeType):
-    """(encoding of the code, {global name: set of attribute chains read from it})."""
-    hit = _CODE_CACHE.get(id(code))
-    if hit is not None and hit[0]() is code:
-        return hit[1], hit[2]
-    refs: dict[str, set] = {}
-    ins = list(dis.get_instructions(code))
-    for i, op in enumerate(ins):
-        if op.opname in _LOADS and isinstance(op.argval, str):
-            chain = []
-            for nxt in ins[i + 1:]:
-                if nxt.opname not in _ATTRS or not isinstance(nxt.argval, str):
-                    break
-                chain.append(nxt.argval)
-            refs.setdefault(op.argval, set()).add(tuple(chain))
-    consts = []
-    for c in code.co_consts:
-        if isinstance(c, types.CodeType):
-            enc, sub = _code_info(c)
-            consts.append(enc)
-            for k, v in sub.items():
-                refs.setdefault(k, set()).update(v)
-        else:
-            consts.append(_const(c))
-    parts = [
-        _atom(getattr(code, "co_qualname", code.co_name)),
-        _atom((code.co_argcount, code.co_posonlyargcount, code.co_kwonlyargcount,
-               code.co_nlocals, code.co_flags)),
-        _atom(code.co_code),
-        _node("consts", consts),
-        _atom(code.co_names), _atom(code.co_varnames),
-        _atom(code.co_freevars), _atom(code.co_cellvars),
-        _atom(getattr(code, "co_exceptiontable", b"")),
-    ]
-    enc = _node("code", parts)
-    key = id(code)
-    _CODE_CACHE[key] = (weakref.ref(code, lambda _, k=key: _CODE_CACHE.pop(k, None)), enc, refs)
-    return enc, refs
-
-
-def _const(c) -> bytes:
-    """Code constants: atoms, tuples/frozensets of constants (all immutable)."""
-    if type(c) in _ATOMS:
-        return _atom(c)
-    if isinstance(c, tuple):
-        return _node("tuple", [_const(x) for x in c])
-    if isinstance(c, frozenset):  # only membership tests: order-free
-        return _node("frozenset", sorted(_const(x) for x in c))
-    return _item(b"c", repr(c).encode())  # pragma: no cover
 
 
 # -- the walk ------------------------------------------------------------------------
