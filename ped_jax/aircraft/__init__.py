@@ -40,10 +40,6 @@ from ._estimation_models import (
     TABLE1_NAMES,
     TrimConstants,
     linear_kinematics_model,
-    linear_matrices,
-    linear_model,
-    maneuver_from_record,
-    model_maneuver,
     nonlinear_model,
     table1_reference,
     trim_constants,
@@ -58,6 +54,7 @@ from ._fcs import (
     controller_rates,
     surface_commands,
 )
+from ._linear_model import linear_matrices, linear_model
 from ._maneuver import (
     CHANNEL_UNITS,
     CHANNELS,
@@ -68,6 +65,7 @@ from ._maneuver import (
     NoiseLevels,
     simulate_3211,
 )
+from ._model_data import maneuver_from_record, model_maneuver
 from ._reference import (
     REFERENCE_INPUTS,
     REFERENCE_NAMES,
