@@ -37,7 +37,7 @@ import jax
 jax.config.update("jax_cpu_collectives_implementation", "gloo")  # jax 0.10's default, named
 jax.distributed.initialize(coordinator_address=f"127.0.0.1:{port}", num_processes=2, process_id=pid,
                            initialization_timeout=120)
-sys.path.insert(0, tests)
+sys.path[:0] = [tests, tests + "/batch"]  # helpers, and this file
 import ped_jax as pj
 from ped_jax._seam import estimate_batch_rounds
 from test_multihost import KW, N_MANY, maneuvers

@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 _CASES = """
 import json, sys
-sys.path.insert(0, {tests!r})
+sys.path[:0] = [{tests!r}, {tests!r} + "/oem"]  # helpers, and this file
 import test_compile_level as T
 print(json.dumps(T.cases()))
 """
