@@ -1,18 +1,19 @@
 """The ``[estimation]`` section of a configuration: which estimator, and its keyword arguments.
 
 ``estimator = "output-error"`` (the default) runs :func:`ped_jax.estimate` with the
-other keys as its keywords: the fields of its options object
-(:class:`~ped_jax._oem._options.OutputErrorOptions`); ``estimator = "filter-error"`` runs
-:func:`ped_jax.estimate_fem` (keys ``process_noise``, ``process_noise_form``,
-``method``, ``max_iterations``, ``rtol``, ``integrator``, ``filter_form``).  A key of the one given to the other is refused, naming it.
+other keys as its keywords, ``estimator = "filter-error"`` :func:`ped_jax.estimate_fem`
+(no ``schedule``; ``process_noise``, ``process_noise_form`` and ``filter_form`` of its own).
+The keys are the fields of the estimator's options object
+(:class:`~ped_jax._oem._options.OutputErrorOptions`,
+:class:`~ped_jax._fem._options.FilterErrorOptions`) but ``start`` and ``fixed``, which
+come from ``[parameters]``.  A key of the one given to the other is refused, naming it.
 """
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Mapping
 
-from .._fem._estimate import estimate_fem
+from .._fem._options import FilterErrorOptions
 from .._model._model import Model
 from .._oem._options import OutputErrorOptions
 from ._config import ConfigError, _check_type, _unknown
@@ -26,14 +27,13 @@ _TYPES = {  # TOML types of the keywords (the schedule and the process noise are
     "initial_states": _GROUPS, "output_biases": _GROUPS, "state_biases": _GROUPS,
     "process_noise": _GROUPS, "process_noise_form": str, "filter_form": str,
 }
-_NOT_KEYS = ("model", "maneuvers", "start", "fixed")  # from [model], [data] and [parameters]
+_OPTIONS = {OUTPUT_ERROR: OutputErrorOptions, FILTER_ERROR: FilterErrorOptions}
+_NOT_KEYS = ("start", "fixed")  # from [parameters]
 
 
 def _keywords(estimator: str) -> list[str]:
-    """The keys of an estimator's table: the output error method's option names, or
-    :func:`estimate_fem`'s keywords, less those given by other sections."""
-    names = OutputErrorOptions.names() if estimator == OUTPUT_ERROR else inspect.signature(estimate_fem).parameters
-    return [n for n in names if n not in _NOT_KEYS]
+    """The keys of an estimator's table: its options' names, less those of [parameters]."""
+    return [n for n in _OPTIONS[estimator].names() if n not in _NOT_KEYS]
 
 
 def estimation_options(cfg: Mapping, model: Model | None = None) -> tuple[str, dict]:

@@ -90,14 +90,15 @@ def test_the_seam_takes_the_options_names_only():
         seam.prepare_problem(H.stable_model(), H.stable_maneuver(n=50), tolerance=1e-3)
 
 
-def test_the_command_line_takes_and_type_checks_every_option():
-    """Each option but start and fixed (from [parameters]) is a key of [estimation], its TOML type
-    checked: a new option needs its line in the command line's table of types."""
-    for name in Options.names():
-        if name in ("start", "fixed"):
-            continue
+@pytest.mark.parametrize("estimator, fn", [("output-error", pj.estimate), ("filter-error", pj.estimate_fem)])
+def test_the_command_line_takes_and_type_checks_every_option(estimator, fn):
+    """Each keyword of the estimator but start and fixed (from [parameters]) is a key of [estimation],
+    its TOML type checked: a new option needs its line in the command line's table of types."""
+    names = [n for n in _keywords(fn) if n not in ("start", "fixed")]
+    assert names
+    for name in names:
         with pytest.raises(ConfigError) as err:
-            estimation_options({"estimation": {name: datetime.date(2024, 1, 1)}})
+            estimation_options({"estimation": {"estimator": estimator, name: datetime.date(2024, 1, 1)}})
         assert str(err.value).startswith(f"estimation.{name}: expected"), str(err.value)
     with pytest.raises(ConfigError, match="estimation.start: unknown key"):
         estimation_options({"estimation": {"start": {}}})
