@@ -132,3 +132,51 @@ def test_one_all_in_the_package():
     extends = [n for n in ast.walk(tree) if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
                and n.value.id == "__all__"]
     assert len(writes) == 1 and extends == []
+
+
+# -- sizes: a module a reader can hold, a function a reader can see -----------------------------------
+MAX_MODULE_LINES = 500
+MAX_FUNCTION_LINES = 80
+
+
+def _sizes(source: str) -> tuple[int, list[tuple[str, int]]]:
+    """(lines of the module, [(qualified name, lines) of each function, methods and nested ones too]);
+    a function's lines run from its ``def`` to its last line (its decorators left out)."""
+    functions = []
+
+    def visit(node, prefix: str) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                functions.append((prefix + child.name, child.end_lineno - child.lineno + 1))
+                visit(child, f"{prefix}{child.name}.")
+            elif isinstance(child, ast.ClassDef):
+                visit(child, f"{prefix}{child.name}.")
+            else:
+                visit(child, prefix)
+
+    visit(ast.parse(source), "")
+    return len(source.splitlines()), functions
+
+
+def _over(limit_modules: int = MAX_MODULE_LINES, limit_functions: int = MAX_FUNCTION_LINES):
+    modules, functions = [], []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        name = path.relative_to(PACKAGE.parent).as_posix()
+        lines, defs = _sizes(path.read_text(encoding="utf-8"))
+        if lines > limit_modules:
+            modules.append(f"{name}: {lines} lines")
+        functions += [f"{name}: {fn} {n} lines" for fn, n in defs if n > limit_functions]
+    return modules, functions
+
+
+def test_the_size_checker_counts_every_function():
+    src = "def f():\n    def g():\n        pass\n    return g\n\n\nclass C:\n    @property\n    def h(self):\n        return 1\n"
+    assert _sizes(src) == (10, [("f", 4), ("f.g", 2), ("C.h", 2)])
+
+
+def test_no_module_over_500_lines():
+    assert _over()[0] == []
+
+
+def test_no_function_over_80_lines():
+    assert _over()[1] == []
