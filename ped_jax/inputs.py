@@ -11,6 +11,10 @@ design for real-time parameter estimation in the frequency domain*, IFAC SYSID
 turn, so that the inputs are mutually orthogonal over T; Schroeder phases, then
 phases optimised for a low relative peak factor; each signal shifted in time to
 start and end at zero.
+
+:func:`design` designs an input for a model: the multisine amplitudes and phases (or the levels
+of steps) that maximise the Fisher information of chosen parameters under limits on the peak,
+the rms and the excursions of the states (``ped_jax._design``).
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +34,12 @@ from jax.scipy.special import logsumexp
 from ._compile import program
 from ._data._maneuver import real_array, real_number
 
-__all__ = ["Multisine", "doublet", "multisine", "multistep", "multistep_211", "multistep_3211", "pulse",
+from ._design._report import InputDesign
+
+if TYPE_CHECKING:
+    from ._model._model import Model
+
+__all__ = ["InputDesign", "Multisine", "design", "doublet", "multisine", "multistep", "multistep_211", "multistep_3211", "pulse",
            "relative_peak_factor"]
 
 _EDGE_TOL = 1e-9  # a sample within 1e-9 dt of an edge is on it (rounding of t = k dt)
@@ -343,6 +353,98 @@ def _zero_start(k: np.ndarray, phi: np.ndarray, N: int) -> np.ndarray:
         a, fa, b = np.where(left, c, a), np.where(left, fc, fa), np.where(left, b, c)
     shifted = [np.angle(np.exp(1j * (phi + 2.0 * np.pi * k * tau / N))) for tau in 0.5 * (a + b)]
     return min(shifted, key=lambda p: relative_peak_factor(_cosines(k, p, N)))
+
+
+# -- designed inputs -----------------------------------------------------------------
+def design(
+    model: Model, parameters: Sequence[str] | None = None, *, noise: Mapping[str, float],
+    amplitude: float | Sequence[float] | Mapping[str, float], duration: float, dt: float,
+    inputs: Sequence[str] | None = None, family: str = "multisine", f_min: float = 0.0,
+    f_max: float | None = None, period: float | None = None, t_start: float = 1.0, step: float | None = None,
+    rms: float | Sequence[float] | Mapping[str, float] | None = None, excursions: Mapping[str, float] | None = None,
+    criterion: str = "worst", targets: Sequence[str] | None = None, weights: Mapping[str, float] | None = None,
+    coupling: object = "coupled", closed_loop: Callable | None = None,
+    initial_state: Mapping[str, float] | None = None, base_inputs: Mapping[str, float] | None = None,
+    step_3211: float | None = None, integrator: str = "rk4", starts: int = 8, seed: int = 0, max_steps: int = 200,
+) -> InputDesign:
+    """An input that maximises the Fisher information of ``parameters`` (Mehra 1974).
+
+    The information matrix M = Σ Sᵀ R⁻¹ S is that of the output-error estimate of the
+    parameters at the model's values (the prior), with R = diag(``noise``²): S are the output
+    sensitivities that :func:`ped_jax.estimate` uses, by forward-mode differentiation through
+    the integration, and the gradient of the criterion with respect to the input parameters is
+    one more differentiation of the same program.  optimistix's BFGS minimises the criterion
+    from ``starts`` starts at once (one vmapped program per model structure and family shape).
+    The limits hold at every iterate: each input is scaled to its peak (and rms) limit, then all
+    down where a state would pass its excursion limit; at the end they are checked on the
+    samples.  A 3211 (on each input in turn) and the :func:`multisine` of the band, with the same
+    peak, duration and limits, are assessed beside it.
+
+    Arguments:
+        model: the estimation model (a :class:`ped_jax.Model` or :class:`ped_jax.LinearModel`),
+            its parameter values the prior.
+        parameters: the parameters to be estimated (default: the model's free ones).
+        noise: output -> the expected white-noise std, for every model output.
+        amplitude: the peak |u| of the designed inputs: one value, one per input, or by name.
+        duration, dt: the record length and sample time [s]; the samples are 0, dt, ... duration.
+        inputs: the designed inputs: model inputs (default: all of them), or with
+            ``closed_loop`` the names of the loop's inputs (e.g. ``("stick",)``).
+        family: ``"multisine"`` (amplitude and phase of each harmonic k/T in [``f_min``,
+            ``f_max``], dealt to the inputs in turn as in :func:`multisine`) or ``"steps"``
+            (free levels held for ``step`` seconds each, the family of the 3211).
+        f_min, f_max: the multisine band [Hz] (``f_max`` below the Nyquist frequency).
+        period: the time T [s] the input runs, from ``t_start`` (default: ``duration`` - 2 ``t_start``).
+        t_start: when the input begins [s]; it is zero before and after.
+        step: the switching time of ``"steps"`` [s], a whole number of samples.
+        rms: the largest rms of each input over T (one value, one per input, or by name).
+        excursions: state -> the largest |x - x(no input)|, e.g. ``{"alpha": math.radians(5)}``.
+        criterion: ``"worst"`` (the largest relative CR bound std/|θ| of ``targets``), ``"D"``
+            (log det M) or ``"A"`` (Σ ``weights`` · relative variance of ``targets``).
+        targets: the parameters of the worst-bound and A criteria (default: ``parameters``).
+        weights: parameter -> weight of the A criterion (default 1).
+        coupling: the equations whose information counts: ``"coupled"``, ``"decoupled"`` or any
+            coupling of :func:`ped_jax.estimate` (for an unstable airframe, decoupled: the
+            states of the other equations are the measured ones, here the predicted response).
+        closed_loop: for an aircraft flown through its control system: a pure JAX function
+            ``closed_loop(v, p) -> (U, X)`` from the designed input samples ``v`` (n_samples,
+            n_inputs) and the model's parameter dict ``p`` to the model's input samples U
+            (n_samples, n_model_inputs: the surfaces the loop moves) and state samples X.
+            The information is then the model's on that U, its measured states X.
+        initial_state: state -> initial value (default 0).
+        base_inputs: model input -> the constant value the designed input is added to (trim).
+        step_3211: the time unit of the comparison 3211 [s] (default: T / (7 n_inputs)).
+        integrator: the model's integration, as in :func:`ped_jax.estimate`.
+        starts: starting points optimised at once (Schroeder's phases first, then random ones).
+        seed: of the random starts.
+        max_steps: BFGS steps per start.
+
+    Returns:
+        An :class:`InputDesign`: ``.t``, ``.u`` (and ``.inputs()``, ``.maneuver()``), the
+        predicted CR bounds of the designed, 3211 and multisine inputs (``.candidates``,
+        ``.table()``), the active limits, and ``.plot()``.
+    """
+    from ._design import _arguments as A
+    from ._design._run import run
+
+    names = A.design_inputs(model, inputs, closed_loop)
+    t, t0, T = A.timing(dt, duration, t_start, period)
+    peak = A.per_input("amplitude", amplitude, names)
+    fam, f_hi = A.family(family, t.size, peak, f_min, f_max, step, T, dt, t0, deal=_multisine_args)
+    unit = T / (7 * len(names)) if step_3211 is None else _positive("step_3211", step_3211)
+    comparisons = {"3211": _sequential_3211(peak, unit, t, t0),
+                   "multisine": multisine(len(names), list(peak), f_min, f_hi, T, dt=dt, t_start=t0,
+                                          duration=t[-1]).u}
+    return run(A.request(
+        model, parameters, noise=noise, t=t, family=fam, names=names, peak=peak, rms=rms, excursions=excursions,
+        criterion=criterion, targets=targets, weights=weights, coupling=coupling, closed_loop=closed_loop,
+        initial_state=initial_state, base_inputs=base_inputs, integrator=integrator, starts=starts, seed=seed,
+        max_steps=max_steps, t_start=t0, period=T, comparisons=comparisons))
+
+
+def _sequential_3211(peak, unit: float, t: np.ndarray, t0: float) -> np.ndarray:
+    """A 3211 on each input in turn: input j's from t0 + 7 j ``unit``."""
+    return np.stack([multistep((3, 2, 1, 1), float(a), unit, dt=float(t[1] - t[0]), t_start=t0 + 7 * j * unit,
+                               duration=float(t[-1]))[1] for j, a in enumerate(peak)], axis=1)
 
 
 # -- argument checks -----------------------------------------------------------------

@@ -19,6 +19,7 @@ ALLOWED = {
     "_cli": {"_fem", "_oem", "_results", "_model", "_data", "plot"},
     "_batch": {"_cli", "_oem", "_results", "_model", "_data"},
     "_examples": {"_model", "_data", "inputs"},
+    "_design": {"_oem", "_results", "_model", "_data"},
 }
 
 
