@@ -90,7 +90,7 @@ def fighter(quick: bool):
               coupling="decoupled", t_start=0.3, period=2.4, step_3211=0.3, initial_state=dict(zip(model.states, x0)),
               excursions={"alpha": 5 * DEG}, f_min=0.0, f_max=6.0 if quick else 8.0,
               starts=4 if quick else 8, max_steps=60 if quick else 200)
-    return model, kw, ("decoupled", 20)
+    return model, kw, [("decoupled", 20)]
 
 
 # -- the HFB-320, trimmed ----------------------------------------------------------------------

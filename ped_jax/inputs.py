@@ -400,8 +400,8 @@ def design(
         excursions: state -> the largest |x - x(no input)|, e.g. ``{"alpha": math.radians(5)}``.
         criterion: ``"worst"`` (the largest relative CR bound std/|θ| of ``targets``), ``"D"``
             (log det M) or ``"A"`` (Σ ``weights`` · relative variance of ``targets``).
-        targets: the parameters of the worst-bound and A criteria (default: ``parameters``).
-        weights: parameter -> weight of the A criterion (default 1).
+        targets, weights: the parameters of the worst-bound and A criteria (default:
+            ``parameters``); parameter -> its weight in the A criterion (default 1).
         coupling: the equations whose information counts: ``"coupled"``, ``"decoupled"`` or any
             coupling of :func:`ped_jax.estimate` (for an unstable airframe, decoupled: the
             states of the other equations are the measured ones, here the predicted response).
@@ -410,13 +410,12 @@ def design(
             n_inputs) and the model's parameter dict ``p`` to the model's input samples U
             (n_samples, n_model_inputs: the surfaces the loop moves) and state samples X.
             The information is then the model's on that U, its measured states X.
-        initial_state: state -> initial value (default 0).
-        base_inputs: model input -> the constant value the designed input is added to (trim).
+        initial_state, base_inputs: state -> initial value (default 0); model input -> the
+            constant value (trim) the designed input is added to.
         step_3211: the time unit of the comparison 3211 [s] (default: T / (7 n_inputs)).
         integrator: the model's integration, as in :func:`ped_jax.estimate`.
-        starts: starting points optimised at once (Schroeder's phases first, then random ones).
-        seed: of the random starts.
-        max_steps: BFGS steps per start.
+        starts, seed, max_steps: how many starting points are optimised at once (Schroeder's
+            phases first, then random ones, drawn with ``seed``), and BFGS steps per start.
 
     Returns:
         An :class:`InputDesign`: ``.t``, ``.u`` (and ``.inputs()``, ``.maneuver()``), the
@@ -425,15 +424,13 @@ def design(
     """
     from ._design import _arguments as A
     from ._design._run import run
-
     names = A.design_inputs(model, inputs, closed_loop)
     t, t0, T = A.timing(dt, duration, t_start, period)
     peak = A.per_input("amplitude", amplitude, names)
     fam, f_hi = A.family(family, t.size, peak, f_min, f_max, step, T, dt, t0, deal=_multisine_args)
     unit = T / (7 * len(names)) if step_3211 is None else _positive("step_3211", step_3211)
-    comparisons = {"3211": _sequential_3211(peak, unit, t, t0),
-                   "multisine": multisine(len(names), list(peak), f_min, f_hi, T, dt=dt, t_start=t0,
-                                          duration=t[-1]).u}
+    comparisons = {"3211": _sequential_3211(peak, unit, t, t0), "multisine": multisine(
+        len(names), list(peak), f_min, f_hi, T, dt=dt, t_start=t0, duration=t[-1]).u}
     return run(A.request(
         model, parameters, noise=noise, t=t, family=fam, names=names, peak=peak, rms=rms, excursions=excursions,
         criterion=criterion, targets=targets, weights=weights, coupling=coupling, closed_loop=closed_loop,
