@@ -17,6 +17,9 @@ class Status(enum.Enum):
     SINGULAR = "singular"
     SKIPPED = "skipped"
     """A stage not run because an earlier one diverged or was singular (stages only)."""
+    NOT_SEPARABLE = "not_separable"
+    """The filter error method: the measurement noise R fell to its floor while the process noise
+    absorbed it, a degenerate likelihood, not an estimate (no CR bounds)."""
 
     @property
     def message(self) -> str:
@@ -42,7 +45,9 @@ _MESSAGES = {
     Status.DIVERGED: "the simulation diverged: no estimation is possible with this coupling",
     Status.SINGULAR: "the information matrix is singular: some parameters are not identifiable",
     Status.SKIPPED: "not run: an earlier stage diverged or was singular",
+    Status.NOT_SEPARABLE: ("the measurement and process noise are not separable in these data: R is at its floor "
+                           "while F absorbs it (a degenerate likelihood, not an estimate); no CR bounds"),
 }
 
 # The codes as the compiled stage loop uses them.
-CONVERGED, MAX_ITERATIONS, DIVERGED, SINGULAR, SKIPPED = (s.code for s in _ORDER)
+CONVERGED, MAX_ITERATIONS, DIVERGED, SINGULAR, SKIPPED, NOT_SEPARABLE = (s.code for s in _ORDER)

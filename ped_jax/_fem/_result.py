@@ -25,6 +25,11 @@ F_ZERO = 1e-6
 """An F entry below this fraction of its start value counts as 0 (on its bound)."""
 KC_MARGIN = 1e-6
 """diag(KC) within this of 1 counts as the constraint diag(KC) <= 1 being active."""
+DEGENERATE = 1e-3
+"""R at its floor is a degenerate likelihood where the innovation covariance's correlation matrix has
+an eigenvalue below this: G = C P Cᵀ + R is singular but for R (C P Cᵀ has rank nx < ny), so ln det G
+falls without bound as R → 0.  Measured: 3.5e-6 on the toolbox's test case 2 (five outputs, two states);
+0.97 on a noise-free record of two measured states, whose R at the floor is the data's (F right to 0.5 %)."""
 
 
 def failure(flts, finite, names, extended=False) -> tuple[Status, str]:
@@ -94,16 +99,52 @@ def _bounds(spec, names, pub, theta, theta0, M, status, why):
     return cov, info, removed, on_bounds, status, why
 
 
+def floored(model, spec, tr, values) -> list[str]:
+    """The outputs whose free measurement noise R sits at its floor."""
+    return [o for o in model.outputs if f"R_{o}" in spec.free
+            and values[f"R_{o}"] <= 1.001 * float(tr.lo[spec.free.index(f"R_{o}")])]
+
+
+def _smallest_correlation_eigenvalue(flts) -> float:
+    """The smallest eigenvalue of the innovation covariances' correlation matrices (NaN where none is finite)."""
+    out = []
+    for f in flts:
+        G = np.asarray(f.G)
+        if G.ndim == 2 and G.size and np.all(np.isfinite(G)) and np.all(np.diag(G) > 0):
+            d = np.sqrt(np.diag(G))
+            out.append(float(np.linalg.eigvalsh(G / np.outer(d, d)).min()))
+    return min(out) if out else float("nan")
+
+
+def _not_separable(model, spec, tr, values, flts, on_bounds, status_why, cov, removed):
+    """R at its floor while a free F absorbs it and G is singular but for R (:data:`DEGENERATE`): a
+    degenerate likelihood, not an estimate.  The status says so and the CR bounds are withdrawn;
+    otherwise everything is returned as it came."""
+    status, why = status_why
+    low = floored(model, spec, tr, values)
+    absorbing = [f"F_{s}" for s in spec.noisy if f"F_{s}" in spec.free and f"F_{s}" not in on_bounds]
+    if (not (low and absorbing) or status not in (Status.CONVERGED, Status.MAX_ITERATIONS, Status.SINGULAR)
+            or not _smallest_correlation_eigenvalue(flts) < DEGENERATE):
+        return status, why, cov, removed
+    why = (f"the measurement noise of {', '.join(low)} is at its floor while the process noise "
+           f"({', '.join(absorbing)}) absorbs it: R and F are not separable in these data, the likelihood is "
+           "degenerate there and its CR bounds do not hold; try the toolbox's formulation "
+           "(formulation='continuous'), fewer noisy states, or fix R")
+    rset = {f"R_{o}" for o in model.outputs}
+    removed = {**{n: "R at its floor (not separable from F): the CR bound does not hold"
+                  for n in spec.names if n not in rset}, **removed}
+    return Status.NOT_SEPARABLE, why, np.full_like(cov, np.nan), removed
+
+
 def _message(model, spec, tr, values, status, why, it, on_bounds, kc) -> str:
     """The result's message: the status, then what the estimate's noise and filter say."""
     text = "filter error method: " + status.message if not why else f"filter error method: {status.value}: {why}"
     if status is Status.CONVERGED:
         text += f" after {it} iterations"
-    low = [o for o in model.outputs if f"R_{o}" in spec.free
-           and values[f"R_{o}"] <= 1.001 * float(tr.lo[spec.free.index(f"R_{o}")])]
+    low = floored(model, spec, tr, values) if status is not Status.NOT_SEPARABLE else []
     if low:
-        text += ("; the measurement noise of " + ", ".join(low) + " is at its floor (not separable from the "
-                 "process noise in these data)")
+        text += ("; the measurement noise of " + ", ".join(low) + " is at its floor (1e-6 of the channel's "
+                 "variance: the record is less noisy than that, or R and F are not separable in it)")
     if on_bounds:
         text += "; no process noise found in " + ", ".join(n[2:] for n in on_bounds) + " (F on its bound 0)"
     if any(k > 1.0 for k in kc):
@@ -146,6 +187,9 @@ def _result(model, ms, su, nus, flts, M, rows, it, status_why, max_iterations, d
     theta, theta0 = rows[-1][0][pub], rows[0][0][pub]
     values = {**su.values, **dict(zip(names, rows[-1][0].tolist()))}
     cov, info, removed, on_bounds, status, why = _bounds(spec, names, pub, theta, theta0, M, *status_why)
+    status, why, cov, removed = _not_separable(model, spec, su.tr, values, flts, on_bounds, (status, why), cov,
+                                               removed)
+    info = info if np.all(np.isfinite(cov)) else np.full_like(info, np.nan)
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)

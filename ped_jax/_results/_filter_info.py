@@ -33,6 +33,21 @@ class FilterInfo:
     kc_max: tuple[float, ...]
     kc_active: bool = False
 
+    def innovation_lines(self, outputs, maneuvers) -> list[str]:
+        """The summary's lines on the innovation covariance G beside R, per maneuver: sqrt(diag G),
+        det G and det diag(G) (the figure a filter with a diagonal innovation covariance reports as det R)."""
+        lines = []
+        for k, G in enumerate(self.innovation_covariance):
+            G = np.asarray(G)
+            label = f" [{maneuvers[k]}]" if len(self.innovation_covariance) > 1 and k < len(maneuvers) else ""
+            if G.ndim != 2 or G.shape[0] != len(outputs):
+                continue
+            d = np.diag(G)
+            std = ", ".join(f"{o} {np.sqrt(v):.4g}" if v >= 0 else f"{o} n/a" for o, v in zip(outputs, d))
+            lines.append(f"innovation std (sqrt diag G, G = C P Cᵀ + R){label}: {std}")
+            lines.append(f"  det G: {np.linalg.det(G):.4g}   det diag(G): {np.prod(d):.4g}")
+        return lines
+
     def to_dict(self) -> dict:
         """Plain data (lists), read back by :meth:`from_dict`."""
         d = dataclasses.asdict(self)

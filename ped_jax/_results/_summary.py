@@ -61,6 +61,8 @@ def summary_text(r: EstimationResult, reference: Mapping[str, float] | None,
         lines += [("" if k else "\n") + f"output noise std (sqrt diag R){label}: " + ", ".join(
             f"{o} {_cell(math.sqrt(Rm[i, i]) if Rm[i, i] >= 0 else math.nan, 0, '.4g')}"
             for i, o in enumerate(r.outputs))]
+    if r.filter is not None:  # the filter error method: the innovation covariance G beside R (issue 24)
+        lines += r.filter.innovation_lines(r.outputs, r.maneuvers)
     lines.append(_correlation_line(r, missing))
     lines += _residual_lines(r)
     if r.filter is not None:

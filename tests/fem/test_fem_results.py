@@ -139,3 +139,29 @@ def test_every_plot_accepts_a_filter_error_result(case, tmp_path):
     assert sorted(p.name for p in written) == ["convergence.png", "correlation.png", "residuals_gusty_3211.png",
                                                "time_histories_gusty_3211.png"]
     assert all(p.stat().st_size > 10_000 for p in written)
+
+
+def test_summary_prints_the_innovation_covariance_beside_R(case):
+    _, fem = case
+    G = fem.filter.innovation_covariance[0]
+    text = fem.summary()
+    line = next(ln for ln in text.splitlines() if ln.startswith("innovation std (sqrt diag G"))
+    assert line.endswith(f"alpha {np.sqrt(G[0, 0]):.4g}, q {np.sqrt(G[1, 1]):.4g}"), line
+    assert f"det G: {np.linalg.det(G):.4g}   det diag(G): {G[0, 0] * G[1, 1]:.4g}" in text
+    assert text.index("output noise std (sqrt diag R)") < text.index("innovation std")
+
+
+def test_noise_free_states_put_R_at_its_floor_without_a_degenerate_likelihood():
+    """Both states measured without noise: R at its floor is the data's, G = P stays regular and F is
+    estimated (to 0.5 %), so the status stays converged with its bounds (issue 24 item 5)."""
+    import test_fem as T
+
+    saved = dict(T.NOISE)
+    try:
+        T.NOISE.update(alpha=1e-9, q=1e-9)
+        man = T._turbulent_maneuver(2)
+    finally:
+        T.NOISE.update(saved)
+    r = pj.estimate_fem(H.stable_model(), man, start=T.START_30, process_noise=["alpha", "q"])
+    assert r.status is pj.Status.CONVERGED and "at its floor" in r.message, r.message
+    assert abs(r.params["F_q"] / T.F_TRUE["q"] - 1) < 0.02 and np.isfinite(r.std["F_q"])
