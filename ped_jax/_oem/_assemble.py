@@ -19,10 +19,11 @@ from .._results._residuals import (
     sandwich,
 )
 from .._results._results import EstimationResult, History, StageRecord
-from .._status import DIVERGED, SKIPPED, Status
+from .._status import CONVERGED, DIVERGED, SKIPPED, Status
 from ._per_maneuver import qualified
 from ._problem import describe_divergence, split_qualified
 from ._simulate import name_divergence
+from ._stage import STOP_DET_R
 
 SINGULAR_RCOND = 1e-12  # smallest/largest eigenvalue of the scaled information matrix
 
@@ -113,6 +114,7 @@ def _history(setup, out) -> History:
         params={n: np.asarray(h.theta[:rows, i]) for i, n in enumerate(setup.problem.free)},
         maneuver_params={n: np.asarray(h.theta[:rows, len(setup.problem.free) + i])
                          for i, n in enumerate(setup.problem.maneuver_free)},
+        outcome=np.asarray(h.outcome[:rows], dtype=int), rejected=np.asarray(h.rejected[:rows], dtype=int),
     )
 
 
@@ -123,6 +125,9 @@ def _stages(setup, out, data, final):
         code = int(out.stages.status[s])
         status = Status.from_code(code)
         msg = status.message
+        if code == CONVERGED and int(out.stages.rule[s]) == STOP_DET_R:
+            msg = (f"converged: det R changed by at most det_R_rtol = {float(setup.settings.det_R_rtol):.3g} "
+                   "(relative) from one iteration to the next")
         if code == DIVERGED:
             where = _where(setup, data, out.stages.div, s)
             msg = f"diverged: {where['text']}"

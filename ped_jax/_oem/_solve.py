@@ -35,6 +35,7 @@ class StageRecords(eqx.Module):
 
     status: Int[Array, " S"]
     iterations: Int[Array, " S"]
+    rule: Int[Array, " S"]  # a converged stage's STOP_* (see ped_jax._oem._stage)
     R: Float[Array, "S M ny ny"]
     div: Divergences  # (S, M) per maneuver, θ (S, n)
 
@@ -90,9 +91,9 @@ def begin(stage: Stage, capacity: int, schedule: ScheduleData, z0) -> Progress:
     S, n, M, ny = schedule.KO.shape[0], z0.shape[0], len(stage.data), stage.floor.shape[0]
     history = History(jnp.full((capacity, n), jnp.nan), jnp.full(capacity, jnp.nan),
                       jnp.full(capacity, jnp.nan), jnp.full(capacity, jnp.nan),
-                      jnp.full(capacity, -1), jnp.array(0))
-    records = StageRecords(jnp.full(S, SKIPPED), jnp.zeros(S, int), jnp.full((S, M, ny, ny), jnp.nan),
-                           no_divergences((S,), M, n))
+                      jnp.full(capacity, -1), jnp.zeros(capacity, int), jnp.zeros(capacity, int), jnp.array(0))
+    records = StageRecords(jnp.full(S, SKIPPED), jnp.zeros(S, int), jnp.zeros(S, int),
+                           jnp.full((S, M, ny, ny), jnp.nan), no_divergences((S,), M, n))
     n_res = sum(d.Z.size for d in stage.data)
     return strong(Progress(jnp.array(0), stage.start(z0, history), z0, jnp.array(-1), records,
                            [jnp.zeros(d.Z.shape) for d in stage.data], jnp.full((M, ny, ny), jnp.nan),
@@ -108,7 +109,8 @@ def _end_stage(stage: Stage, schedule: ScheduleData, p: Progress, st, J_acc) -> 
     usable = st.status != DIVERGED
     rec = p.records
     rec = StageRecords(rec.status.at[s].set(st.status), rec.iterations.at[s].set(jnp.maximum(st.n_acc - 1, 0)),
-                       rec.R.at[s].set(st.R), jax.tree_util.tree_map(lambda a, b: a.at[s].set(b), rec.div, st.div))
+                       rec.rule.at[s].set(st.rule), rec.R.at[s].set(st.R),
+                       jax.tree_util.tree_map(lambda a, b: a.at[s].set(b), rec.div, st.div))
     # With no usable stage, the errors at the first stage's start stand.
     e_kept = [jnp.where(usable, a, jnp.where(s == 0, b, c)) for a, b, c in zip(st.e_acc, st.e_start, p.e_kept)]
     z = jnp.where(usable, st.z, p.z)

@@ -11,6 +11,13 @@ compressed to n + 1 rows with the same normal equations (:func:`_compressed`).
 
 The coupling KO, the iteration counts and the tolerances are data: one compiled
 stage serves every coupling and every schedule of a problem.
+
+Each recorded iteration keeps what its step did to the cost (:data:`STEP_OUTCOMES` of
+:mod:`ped_jax._results._history`), and each row the number of trial steps from it that
+the solver rejected: optimistix's Gauss-Newton takes every step (no line search, no
+halving), its Levenberg-Marquardt rejects one that lowers the cost by less than 1 % of the
+predicted fall and raises its damping (``ClassicalTrustRegion``).  A stage that converged
+keeps which rule stopped it (``STOP_*``).
 """
 
 from __future__ import annotations
@@ -21,12 +28,17 @@ import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 
+from .._results._history import STEP_FELL, STEP_ROSE, STEP_START
 from .._status import CONVERGED, DIVERGED, MAX_ITERATIONS, SINGULAR
 from .._types import Array, Bool, Float, Int
 from ._jacobian import errors_and_jacobian
 from ._problem import Problem, Transform, diag_of, noise_covariance, weighted, weighted_jacobian, weighting
 
 SOLVERS = ("gauss-newton", "levenberg-marquardt")
+STOP_CHANGE, STOP_DET_R = 1, 2
+"""Which rule a converged stage stopped on: the parameter or cost change, or det R's change."""
+NO_DET_R_RULE = -1.0
+"""``Settings.det_R_rtol`` without the det R rule (no relative change is <= -1)."""
 _OPTIONS = {"jac": "fwd"}
 _TAGS = frozenset()
 
@@ -56,6 +68,9 @@ class Settings(eqx.Module):
     """Converged when every free parameter changes by less than rtol relative."""
     cost_tol: Float[Array, ""]
     """... or when the ML cost changes by less than cost_tol * (1 + |cost|)."""
+    det_R_rtol: Float[Array, ""] = NO_DET_R_RULE
+    """... or when det R changes by at most det_R_rtol relative (|det R - det R_prev| / det R), as the
+    reference toolbox stops (1e-4); :data:`NO_DET_R_RULE`: never."""
     max_rejections: int = eqx.field(static=True, default=20)
     """Levenberg-Marquardt: rejected trial steps allowed on top of the iterations."""
 
@@ -68,6 +83,8 @@ class History(eqx.Module):
     det_R: Float[Array, " H"]
     step_norm: Float[Array, " H"]
     stage: Int[Array, " H"]
+    outcome: Int[Array, " H"]  # what the step to the row did to the cost: STEP_START, STEP_FELL, STEP_ROSE
+    rejected: Int[Array, " H"]  # trial steps from the row that the solver rejected
     rows: Int[Array, ""]
 
 
@@ -112,6 +129,8 @@ class StageState(eqx.Module):
     base: Int[Array, ""]  # the history row of its first
     done: Bool[Array, ""]
     status: Int[Array, ""]
+    rule: Int[Array, ""]  # a converged stage's STOP_* (0 before)
+    ld_acc: Float[Array, ""]  # ln det R (mean over maneuvers, as det_R) at the last accepted point
     div: Divergences
     history: History
 
@@ -144,10 +163,11 @@ def ml_cost(es, r, ld):
     return 0.5 * jnp.sum(r * r) + 0.5 * sum(e.shape[0] * ld[m] for m, e in enumerate(es))
 
 
-def mean_det(es, ld):
-    """det R; per maneuver, the sample-weighted geometric mean of the det R_m (``ld``: their logs)."""
+def mean_log_det(es, ld):
+    """ln det R; per maneuver, the sample-weighted mean of the ln det R_m (``ld``), so that det R is the
+    geometric mean of the det R_m."""
     N = sum(e.shape[0] for e in es)
-    return jnp.exp(sum(e.shape[0] * ld[m] for m, e in enumerate(es)) / N)
+    return sum(e.shape[0] * ld[m] for m, e in enumerate(es)) / N
 
 
 def _compressed(r, J):
@@ -223,10 +243,24 @@ class Stage(eqx.Module):
             z=z0, solver=self._carried(dyn0), e_acc=[jnp.zeros(d.Z.shape) for d in self.data], J_acc=J_acc,
             e_start=[jnp.zeros(d.Z.shape) for d in self.data],
             R=jnp.broadcast_to(jnp.eye(ny), (M, ny, ny)), k=jnp.array(0), n_acc=jnp.array(0),
-            base=history.rows, done=jnp.array(False), status=jnp.array(MAX_ITERATIONS),
-            div=no_divergences((), M, n),
+            base=history.rows, done=jnp.array(False), status=jnp.array(MAX_ITERATIONS), rule=jnp.array(0),
+            ld_acc=jnp.array(0.0), div=no_divergences((), M, n),
             history=history,
         ))
+
+    def _converged(self, c: StageState, later, theta, cost, ldm):
+        """Whether an accepted iteration after a stage's first (``later``) converged, and the
+        stage's STOP_* then: the relative parameter change or the cost change below tolerance
+        (:data:`STOP_CHANGE`), or det R's relative change (:data:`STOP_DET_R`)."""
+        h, prev = c.history, jnp.maximum(c.base + c.n_acc - 1, 0)
+        dtheta = (jnp.max(jnp.abs(theta - h.theta[prev]) / jnp.maximum(jnp.abs(theta), 1e-300))
+                  if theta.shape[0] else 0.0)
+        change = ((dtheta <= self.settings.rtol)
+                  | (jnp.abs(cost - h.cost[prev]) <= self.settings.cost_tol * (1 + jnp.abs(cost))))
+        # |det R - det R_prev| / det R, from the logs (det R itself may under- or overflow)
+        det_R = jnp.abs(jnp.expm1(c.ld_acc - ldm)) <= self.settings.det_R_rtol
+        converged = later & (change | det_R)
+        return converged, jnp.where(converged, jnp.where(change, STOP_CHANGE, STOP_DET_R), c.rule)
 
     def iterate(self, c: StageState, s, KO, n_iter):
         """One pass of stage ``s`` (coupling KO, at most n_iter iterations): one simulation
@@ -275,21 +309,13 @@ class Stage(eqx.Module):
         i = c.base + c.n_acc
         prev = jnp.maximum(i - 1, 0)
         step_norm = jnp.where(first, 0.0, jnp.linalg.norm(theta - h.theta[prev]))
-        det_R = mean_det(es, ld)
-        dtheta = (jnp.max(jnp.abs(theta - h.theta[prev]) / jnp.maximum(jnp.abs(theta), 1e-300))
-                  if theta.shape[0] else 0.0)
-        converged = accept & ~first & (
-            (dtheta <= self.settings.rtol)
-            | (jnp.abs(cost - h.cost[prev]) <= self.settings.cost_tol * (1 + jnp.abs(cost)))
-        )
+        ldm = mean_log_det(es, ld)
+        converged, rule = self._converged(c, accept & ~first, theta, cost, ldm)
         nonfinite = accept & ~jnp.all(jnp.isfinite(eqx.combine(dyn, static).y_eval))
         record = (accept | (first & stop)) & (i < H)  # a diverged start is recorded too
-
-        def put(arr, v):
-            return jnp.where(record, arr.at[i].set(v), arr)
-
-        history = History(put(h.theta, theta), put(h.cost, cost), put(h.det_R, det_R),
-                          put(h.step_norm, step_norm), put(h.stage, s), h.rows + record)
+        outcome = jnp.where(first, STEP_START, jnp.where(cost > h.cost[prev], STEP_ROSE, STEP_FELL))
+        rejected = ~stop & ~accepted & ~first & (i - 1 < H)  # LM: counted on the row it started from
+        history = _recorded(h, i, record, rejected, (theta, cost, jnp.exp(ldm), step_norm, s, outcome))
         n_acc = c.n_acc + record
         k = c.k + 1
         out_of_steps = (n_acc >= k_rows) | (k >= k_max)
@@ -302,10 +328,23 @@ class Stage(eqx.Module):
             e_acc=[jnp.where(accept, a, b) for a, b in zip(es, c.e_acc)], J_acc=J_acc,
             e_start=[jnp.where(first, a, b) for a, b in zip(es, c.e_start)],
             R=jnp.where(accept, R, c.R), k=k, n_acc=n_acc, base=c.base,
-            done=failed | converged | nonfinite | out_of_steps, status=status,
-            div=Divergences(pick(div_m, c.div.maneuver), pick(jnp.stack([d.sample for d in divs]), c.div.sample),
+            done=failed | converged | nonfinite | out_of_steps, status=status, rule=rule,
+            ld_acc=jnp.where(accept, ldm, c.ld_acc), div=Divergences(pick(div_m, c.div.maneuver), pick(jnp.stack([d.sample for d in divs]), c.div.sample),
                             pick(jnp.stack([d.state for d in divs]), c.div.state),
                             pick(jnp.stack([d.cause for d in divs]), c.div.cause), pick(theta, c.div.theta)),
             history=history,
         ), (J_theta if is_gn else J_acc)
 
+
+
+def _recorded(h: History, i, record, rejected, row) -> History:
+    """``h`` with ``row`` (θ, cost, det R, step norm, stage, outcome) as row i where ``record``, and one
+    more rejected trial step counted on row i - 1 where ``rejected``."""
+    def put(arr, v):
+        return jnp.where(record, arr.at[i].set(v), arr)
+
+    theta, cost, det_R, step_norm, stage, outcome = row
+    refused = put(h.rejected, 0)
+    refused = jnp.where(rejected, refused.at[jnp.maximum(i - 1, 0)].add(1), refused)
+    return History(put(h.theta, theta), put(h.cost, cost), put(h.det_R, det_R), put(h.step_norm, step_norm),
+                   put(h.stage, stage), put(h.outcome, outcome), refused, h.rows + record)

@@ -381,11 +381,12 @@ def _history(h, free: list[str], maneuver_free: list[str] | None = None) -> None
     if not isinstance(h, dict):
         return
     lengths = {}
-    for key in ("iteration", "stage", "coupling", "cost", "det_R", "step_norm"):
+    for key in ("iteration", "stage", "coupling", "cost", "det_R", "step_norm", "outcome", "rejected"):
         if key in h:
             if not isinstance(h[key], list):
                 raise _Contradiction(f"history.{key}", f"{_kind(h[key])}, expected a list")
             lengths[key] = len(h[key])
+    _step_codes(h)
     params = h.get("params")
     if isinstance(params, dict):
         for n in free:
@@ -412,6 +413,15 @@ def _history(h, free: list[str], maneuver_free: list[str] | None = None) -> None
         bad = next(k for k, n in lengths.items() if n != lengths[first])
         raise _Contradiction(f"history.{bad}", f"{_entries(lengths[bad])}, but history.{first} has "
                              f"{_entries(lengths[first])}; to_json writes one per iteration in each")
+
+
+def _step_codes(h: dict) -> None:
+    """``outcome``: one of the step codes (0 start, 1 cost fell, 2 cost rose); ``rejected``: counts >= 0."""
+    for key, ok, what in (("outcome", lambda v: v in (0, 1, 2), "0 (start), 1 (cost fell) or 2 (cost rose)"),
+                          ("rejected", lambda v: v >= 0, "a count of rejected trial steps, >= 0")):
+        for k, v in enumerate(h.get(key) or []):
+            if isinstance(v, bool) or not isinstance(v, int) or not ok(v):
+                raise _Contradiction(f"history.{key}[{k}]", f"{v!r}, expected {what}")
 
 
 def _diagnostics(r, outputs: list[str]) -> None:

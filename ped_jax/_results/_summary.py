@@ -45,6 +45,7 @@ def summary_text(r: EstimationResult, reference: Mapping[str, float] | None,
         lines.append("schedule: " + ";  ".join(
             f"{s.coupling} {s.iterations}/{s.max_iterations} ({s.status})" for s in r.stages
         ))
+    lines += _step_lines(r)
     lines += _parameter_table(r, ref)
     lines += _why_missing(r, missing)
     if r.filter is not None:
@@ -159,6 +160,17 @@ def _maneuver_table(r: EstimationResult, m_ref: dict[tuple[str, str], float]) ->
             cols = _offsets(v, m_ref.get((m, n)), sd) if m_ref else ""
             lines.append(f"{m:<{wm}}{n:<{wn}}{_cell(start, 13, '.6g')}  {v:>13.6g}  {bounds}{cols}".rstrip())
     return lines
+
+
+STEP_LINES = 8  # at most this many of the history's step notes; the rest counted
+
+
+def _step_lines(r: EstimationResult) -> list[str]:
+    """The iterations whose step raised the cost or was rejected (:meth:`History.steps`)."""
+    notes = r.history.steps()
+    if len(notes) <= STEP_LINES + 1:
+        return notes
+    return notes[:STEP_LINES] + [f"... and {len(notes) - STEP_LINES} more (result.history.steps())"]
 
 
 def _cell(v, width: int, fmt: str) -> str:

@@ -1,0 +1,75 @@
+"""What the iterations did (issue 27 item 6): a step that raised the cost or was rejected is in the
+history (an integer code per row, recorded inside the compiled program) and in the summary."""
+
+import json
+
+import numpy as np
+import pytest
+
+import helpers as H
+import ped_jax as pj
+from ped_jax import _seam
+
+# From these starts the first Gauss-Newton step raises the ML cost (R relaxed at the new point), and
+# Levenberg-Marquardt rejects trial steps before its first accepted one.
+ROSE = {"Za": -1.59, "Zde": 0.108, "Ma": -11.92, "Mq": -5.275, "Mde": -14.5}
+BOTH = {"Za": -3.0, "Zde": -0.024, "Ma": -7.52, "Mq": -7.3, "Mde": -28.5}  # LM: rejected, then the cost rose
+
+
+@pytest.fixture(scope="module")
+def maneuver():
+    return H.with_noise(H.stable_maneuver(n=200), {"alpha": 2e-4, "q": 5e-4}, seed=7)
+
+
+def test_a_step_that_raised_the_cost_is_in_the_history_and_the_summary(maneuver):
+    r = pj.estimate(H.stable_model(), maneuver, start=ROSE, schedule=[("coupled", 30)])
+    assert r.converged, r.summary()
+    h = r.history
+    rose = [k for k in range(1, len(h)) if h.cost[k] > h.cost[k - 1]]
+    assert rose == [1]
+    assert h.outcome.tolist() == [0, 2] + [1] * (len(h) - 2) and h.rejected.tolist() == [0] * len(h)
+    line = f"iteration 1 (coupled): cost rose ({h.cost[0]:.7g} -> {h.cost[1]:.7g}); step accepted"
+    assert h.steps() == [line]
+    summary = r.summary().splitlines()
+    assert summary[summary.index(line) - 1].startswith("schedule: coupled")
+    assert [row["outcome"] for row in h.rows()[:3]] == ["start", "cost rose", "cost fell"]
+    back = pj.EstimationResult.from_json(r.to_json())
+    assert back.history.steps() == [line] and back.summary() == r.summary()
+    np.testing.assert_array_equal(back.history.outcome, h.outcome)
+
+
+def test_rejected_trial_steps_are_counted_on_the_row_they_started_from(maneuver):
+    """Levenberg-Marquardt: the rows plus the rejected trials are the passes the loop made (counted apart)."""
+    for start, expected in ((ROSE, "iteration 1 (coupled): step rejected twice (the cost did not fall as "
+                                   "predicted), damping raised; then step accepted"),
+                            (BOTH, "iteration 1 (coupled): step rejected twice (the cost did not fall as "
+                                   "predicted), damping raised; cost rose (")):
+        (r,), stats = _seam.estimate_batch_rounds(H.stable_model(), [maneuver], start=start, method="lm",
+                                                  schedule=[("coupled", 30)], passes_per_round=None)
+        h = r.history
+        assert r.converged and h.rejected[0] == 2 and h.rejected.sum() == 2, h.rejected
+        assert stats["member_passes"] == len(h) + h.rejected.sum()
+        assert h.steps()[0].startswith(expected) and h.steps()[0] in r.summary()
+        single = pj.estimate(H.stable_model(), maneuver, start=start, method="lm", schedule=[("coupled", 30)])
+        assert single.history.rows() == h.rows()
+
+
+def test_trial_steps_rejected_until_the_stage_ended(maneuver):
+    r = pj.estimate(H.stable_model(), maneuver, start=BOTH, method="lm", schedule=[("coupled", 30)])
+    d = json.loads(r.to_json())
+    d["history"]["rejected"][-1] = 20  # as if the stage had stopped at its rejection limit there
+    h = pj.EstimationResult.from_json(json.dumps(d)).history
+    assert h.steps()[-1] == (f"iteration {h.iteration[-1] + 1} (coupled): step rejected 20 times (the cost did "
+                             "not fall as predicted), damping raised; the stage ended there")
+
+
+def test_an_estimation_whose_steps_all_lowered_the_cost_has_no_notes(maneuver):
+    r = pj.estimate(H.stable_model(), maneuver, schedule=[("decoupled", 3), ("coupled", 10)])
+    h = r.history
+    assert h.outcome[0] == 0 and h.steps() == [] and "step accepted" not in r.summary()
+    assert [h.outcome[k] == 0 for k in range(len(h))] == [k == 0 or h.stage[k] != h.stage[k - 1]
+                                                          for k in range(len(h))]  # each stage's first row
+    d = json.loads(r.to_json())
+    del d["history"]["outcome"], d["history"]["rejected"]  # a document written before they were recorded
+    old = pj.EstimationResult.from_json(json.dumps(d))
+    assert old.history.outcome is None and old.history.steps() == [] and "outcome" not in old.history.rows()[0]
