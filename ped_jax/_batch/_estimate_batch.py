@@ -36,6 +36,7 @@ def estimate_batch(
     integrator: str = "rk4",
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     rtol: float = 1e-6,
+    det_R_rtol: float | None = None,
     divergence_factor: float = 10.0,
     jacobian: str = "dense",
     batch_size: int | None = None,
@@ -76,7 +77,8 @@ def estimate_batch(
     o = OutputErrorOptions(
         start=start, fixed=fixed, schedule=schedule, method=method, initial_states=initial_states,
         output_biases=output_biases, state_biases=state_biases, covariance=covariance, integrator=integrator,
-        max_iterations=max_iterations, rtol=rtol, divergence_factor=divergence_factor, jacobian=jacobian)
+        max_iterations=max_iterations, rtol=rtol, divergence_factor=divergence_factor, jacobian=jacobian,
+        det_R_rtol=det_R_rtol)
     return batch_rounds(ms, model, o, batch_size, on_result)[0]
 
 

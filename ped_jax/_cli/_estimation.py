@@ -23,7 +23,7 @@ ESTIMATORS = (OUTPUT_ERROR, FILTER_ERROR)
 _GROUPS = (list, dict, str)
 _TYPES = {  # TOML types of the keywords (the schedule and the process noise are checked on their own)
     "method": str, "covariance": str, "integrator": str, "jacobian": str, "R_per_maneuver": bool,
-    "max_iterations": int, "rtol": (int, float), "divergence_factor": (int, float),
+    "max_iterations": int, "rtol": (int, float), "det_R_rtol": (int, float), "divergence_factor": (int, float),
     "initial_states": _GROUPS, "output_biases": _GROUPS, "state_biases": _GROUPS,
     "process_noise": _GROUPS, "process_noise_form": str, "filter_form": str,
 }

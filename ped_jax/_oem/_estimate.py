@@ -32,7 +32,7 @@ from ._problem import (
     transform_kinds,
 )
 from ._solve import ScheduleData, solve_jit
-from ._stage import Settings
+from ._stage import NO_DET_R_RULE, Settings
 from ._structured import make_sparsity
 
 logger = logging.getLogger("ped_jax")
@@ -165,7 +165,8 @@ def _setup(model, maneuvers, o: OutputErrorOptions, structure_key=None) -> tuple
         problem = dataclasses.replace(problem, jacobian="structured", sparsity=make_sparsity(problem, data))
     setup = Setup(
         problem=problem, schedule=sched, method=o.method,
-        settings=Settings(rtol=np.float64(o.rtol), cost_tol=np.float64(1e-10)),
+        settings=Settings(rtol=np.float64(o.rtol), cost_tol=np.float64(1e-10),
+                          det_R_rtol=np.float64(NO_DET_R_RULE if o.det_R_rtol is None else o.det_R_rtol)),
         maneuvers=maneuvers, start=dict(zip(free + lay.free, theta0.tolist())),
         maneuver_values=lay.values, z0=z0,
         fixed_values=np.asarray([values[n] for n in fixed_names], dtype=np.float64), tr=tr,
@@ -215,6 +216,7 @@ def estimate(
     integrator: str = "rk4",
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     rtol: float = 1e-6,
+    det_R_rtol: float | None = None,
     divergence_factor: float = 10.0,
     jacobian: str = "dense",
 ) -> EstimationResult:
@@ -248,6 +250,11 @@ def estimate(
         integrator: ``"rk4"``, ``"rk2"`` or ``"euler"`` at the sample rate.
         max_iterations: iterations of a stage given without a count.
         rtol: convergence on the relative parameter change.
+        det_R_rtol: optional, also converged when det R changes by at most this
+            relative to the last iteration's, |det R - det R_prev| / det R, as the
+            reference toolbox stops (1e-4), so that iteration counts compare with it;
+            the message then names this rule.  Data of the compiled program: a new
+            value does not recompile.  None (default): the rules above only.
         divergence_factor: a state more than this many times its measured
             amplitude away from its measurement counts as diverged.
         jacobian: ``"dense"`` (``jacfwd`` through the integration) or
@@ -259,5 +266,5 @@ def estimate(
         start=start, fixed=fixed, schedule=schedule, method=method, initial_states=initial_states,
         output_biases=output_biases, state_biases=state_biases, covariance=covariance,
         R_per_maneuver=R_per_maneuver, integrator=integrator, max_iterations=max_iterations, rtol=rtol,
-        divergence_factor=divergence_factor, jacobian=jacobian)
+        divergence_factor=divergence_factor, jacobian=jacobian, det_R_rtol=det_R_rtol)
     return run_setup(*_setup(model, maneuvers, o))

@@ -105,6 +105,8 @@ class OutputErrorOptions(EstimationOptions):
     """A state this many times its measured amplitude away from its measurement counts as diverged."""
     jacobian: str = "dense"
     """``"dense"`` (jacfwd through the integration) or ``"structured"`` (sensitivities by coupling group)."""
+    det_R_rtol: float | None = None
+    """Also converged when det R changes by at most this, relative, in (0, 1) (the toolbox's 1e-4); None: not."""
 
     def checked(self) -> OutputErrorOptions:
         """A copy with ``start`` as floats, ``fixed`` a tuple and the method's alias resolved, once every
@@ -119,6 +121,10 @@ class OutputErrorOptions(EstimationOptions):
         if self.covariance not in COVARIANCES:
             raise ValueError(f"covariance: {self.covariance!r} is not one of {list(COVARIANCES)}")
         self.check_iterations()
+        d = self.det_R_rtol
+        if d is not None and (isinstance(d, bool) or not isinstance(d, (int, float, np.floating))
+                              or not 0 < float(d) < 1):
+            raise ValueError(f"det_R_rtol: must be a number in (0, 1) or None, got {d!r}")
         check_method(self.integrator)
         check_jacobian(self.jacobian)
         return dataclasses.replace(self, start=start, fixed=fixed, method=method)

@@ -73,3 +73,56 @@ def test_an_estimation_whose_steps_all_lowered_the_cost_has_no_notes(maneuver):
     del d["history"]["outcome"], d["history"]["rejected"]  # a document written before they were recorded
     old = pj.EstimationResult.from_json(json.dumps(d))
     assert old.history.outcome is None and old.history.steps() == [] and "outcome" not in old.history.rows()[0]
+
+
+# -- the det R rule (det_R_rtol) ------------------------------------------------------------------
+DET_R_MESSAGE = ("converged: det R changed by at most det_R_rtol = 0.0001 (relative) from one iteration to "
+                 "the next")
+
+
+@pytest.fixture(scope="module")
+def unstable():
+    from ped_jax.examples import unstable_linear_maneuver, unstable_linear_model
+
+    man = unstable_linear_maneuver(noise={"alpha": 2e-4, "q": 5e-4, "theta": 1e-4}, seed=1)
+    kw = dict(start={"Za": -1.9, "Zeta": -0.23, "Ma": 41.0, "Mq": -3.0, "Meta": 27.0},
+              schedule=[("decoupled", 3), ("q decoupled", 6)])
+    return unstable_linear_model(), man, kw
+
+
+def test_the_det_R_rule_stops_earlier_than_the_default_and_says_so(unstable):
+    model, man, kw = unstable
+    default = pj.estimate(model, man, **kw)
+    toolbox = pj.estimate(model, man, det_R_rtol=1e-4, **kw)
+    assert default.converged and toolbox.converged
+    assert [s.iterations for s in default.stages] == [3, 3] and [s.iterations for s in toolbox.stages] == [3, 2]
+    assert default.message == pj.Status.CONVERGED.message and DET_R_MESSAGE not in default.summary()
+    assert toolbox.message == toolbox.stages[1].message == DET_R_MESSAGE and DET_R_MESSAGE in toolbox.summary()
+    h, n = toolbox.history, len(toolbox.history)
+    change = np.abs(np.diff(h.det_R)) / h.det_R[1:]
+    assert change[-1] <= 1e-4 < change[-2]  # the last iteration's change, within a stage (rows 4-6)
+    # the same iterations as the default's until the rule stopped them
+    np.testing.assert_array_equal(h.cost, default.history.cost[:n])
+    np.testing.assert_array_equal(h.det_R, default.history.det_R[:n])
+
+
+def test_det_R_rtol_is_data_of_the_compiled_program(unstable):
+    """A new det_R_rtol (or none) neither traces nor compiles the program again; in a batch neither."""
+    model, man, kw = unstable
+    pj.estimate(model, man, **kw)
+    before = _seam.trace_counts()
+    its = {d: pj.estimate(model, man, det_R_rtol=d, **kw).iterations for d in (1e-4, 1e-3, 0.5, None)}
+    assert its == {1e-4: 5, 1e-3: 5, 0.5: 4, None: 6}
+    assert _seam.trace_counts() == before
+    many = [man, man.with_outputs({}, name="again")]
+    batch = {d: [r.iterations for r in pj.estimate_batch(model, many, det_R_rtol=d, **kw)] for d in (None, 1e-4)}
+    assert batch == {None: [6, 6], 1e-4: [5, 5]}
+    after = _seam.trace_counts()
+    pj.estimate_batch(model, many, det_R_rtol=1e-3, **kw)
+    assert _seam.trace_counts() == after
+
+
+@pytest.mark.parametrize("value", [0, 1.0, 2e-4j, True, "1e-4", -1e-4])
+def test_a_bad_det_R_rtol_names_the_argument(value):
+    with pytest.raises(ValueError, match=r"^det_R_rtol: must be a number in \(0, 1\) or None, got "):
+        pj.estimate(H.stable_model(), H.stable_maneuver(n=50), det_R_rtol=value)
