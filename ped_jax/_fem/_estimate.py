@@ -29,6 +29,7 @@ from .._oem._options import start_value as _start_value
 from .._oem._per_maneuver import layout
 from .._oem._problem import _FREE, _LOWER, Transform, make_transform, prepare, transform_kinds
 from .._results._results import EstimationResult
+from ._continuous import run_continuous
 from ._core import Spec
 from ._options import FilterErrorOptions
 from ._result import from_iteration
@@ -180,6 +181,7 @@ def estimate_fem(
     rtol: float = 1e-6,
     integrator: str = "rk4",
     filter_form: str = "steady-state",
+    formulation: str = "discrete",
     initial_states: Sequence[str] | Mapping[str, float] | None = None,
     output_biases: Sequence[str] | Mapping[str, float] | None = None,
     state_biases: Sequence[str] | Mapping[str, float] | None = None,
@@ -200,7 +202,8 @@ def estimate_fem(
             ``fixed`` also take the ``F_<state>`` names (fix them at 0: the output
             error method).
         process_noise: the states driven by process noise: None (all), a sequence
-            of state names (default start, see ``DEFAULT_F_FRACTION``), or state ->
+            of state names (default start: F√T, the random walk's spread over the
+            maneuver's duration T, at 10 % of the measured state's std), or state ->
             start value of F (in state units / s / √Hz).
         process_noise_form: "diagonal" (one entry ``F_<state>`` per noisy state) or
             "full": F lower triangular over the noisy states (Q = F Fᵀ any covariance),
@@ -220,6 +223,13 @@ def estimate_fem(
             values, ``start``/``fixed`` naming, summary table, plots and JSON).  An
             output bias is added to the filter's predicted output, a state bias to
             the state equation the filter predicts with.
+        formulation: "discrete" (the exact discrete filter above, R estimated jointly)
+            or "continuous": the reference toolbox's (Jategaonkar's ``ml_fem``) — P from
+            the continuous-time Riccati equation with the 1/Δt factor, K = P Cᵀ R⁻¹, R the
+            diagonal innovation covariance from the innovations between Gauss-Newton steps,
+            F compensated after each R update, diag(KC) <= 1 kept on the linearised step
+            (:mod:`ped_jax._fem._continuous`).  Steady-state, diagonal F and Gauss-Newton
+            only; ``R`` is then the innovation covariance, the toolbox's R.
 
     Returns:
         An :class:`EstimationResult`: the free parameters include the ``F_<state>``
@@ -230,7 +240,8 @@ def estimate_fem(
     return estimate_fem_with(model, maneuvers, FilterErrorOptions(
         start=start, fixed=fixed, process_noise=process_noise, process_noise_form=process_noise_form,
         method=method, max_iterations=max_iterations, rtol=rtol, integrator=integrator, filter_form=filter_form,
-        initial_states=initial_states, output_biases=output_biases, state_biases=state_biases))
+        formulation=formulation, initial_states=initial_states, output_biases=output_biases,
+        state_biases=state_biases))
 
 
 def estimate_fem_with(model: Model, maneuvers, options: FilterErrorOptions) -> EstimationResult:
@@ -238,6 +249,12 @@ def estimate_fem_with(model: Model, maneuvers, options: FilterErrorOptions) -> E
     ms = _as_maneuvers(maneuvers)
     o = options.checked()
     su, data = setup_problem(model, ms, prepare(model, ms, 10.0), o)
+    if o.formulation == "continuous":
+        r_fixed = [f"R_{y}" for y in model.outputs if f"R_{y}" not in su.spec.free]
+        if r_fixed:
+            raise ValueError(f"fixed: formulation='continuous' takes R from the innovations; {r_fixed} cannot be fixed")
+        out = run_continuous(su.spec, su.theta0, su.fixed_values, data, int(o.max_iterations), float(o.rtol))
+        return from_iteration(model, ms, su, out, int(o.max_iterations), data)
     out = solve_fem(su.spec, su.tr, su.z0, su.fixed_values, data, np.int64(o.max_iterations), np.float64(o.rtol),
                     method=o.method, relax=su.relax, capacity=o.capacity)
     return from_iteration(model, ms, su, jax.device_get(out), int(o.max_iterations), data)
@@ -256,6 +273,7 @@ def estimate_fem_batch(
     rtol: float = 1e-6,
     integrator: str = "rk4",
     filter_form: str = "steady-state",
+    formulation: str = "discrete",
     initial_states: Sequence[str] | Mapping[str, float] | None = None,
     output_biases: Sequence[str] | Mapping[str, float] | None = None,
     state_biases: Sequence[str] | Mapping[str, float] | None = None,
@@ -272,7 +290,8 @@ def estimate_fem_batch(
     return estimate_fem_batch_with(model, maneuvers, FilterErrorOptions(
         start=start, fixed=fixed, process_noise=process_noise, process_noise_form=process_noise_form,
         method=method, max_iterations=max_iterations, rtol=rtol, integrator=integrator, filter_form=filter_form,
-        initial_states=initial_states, output_biases=output_biases, state_biases=state_biases))
+        formulation=formulation, initial_states=initial_states, output_biases=output_biases,
+        state_biases=state_biases))
 
 
 def estimate_fem_batch_with(model: Model, maneuvers: Sequence, options: FilterErrorOptions) -> list[EstimationResult]:
@@ -284,6 +303,8 @@ def estimate_fem_batch_with(model: Model, maneuvers: Sequence, options: FilterEr
     if len(shapes) > 1:
         raise ValueError(f"maneuvers: every member needs the same maneuvers' sample counts, got {sorted(shapes)}")
     o = options.checked()
+    if o.formulation != "discrete":
+        raise ValueError(f"formulation: estimate_fem_batch takes 'discrete' only, got {o.formulation!r}")
     setups, datas = zip(*[setup_problem(model, ms, prepare(model, ms, 10.0), o) for ms in members])
     spec, relax = setups[0].spec, setups[0].relax
     if any(su.spec != spec or su.relax != relax for su in setups):

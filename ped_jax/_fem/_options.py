@@ -14,6 +14,7 @@ from .._oem._problem import check_method
 METHODS = ("gauss-newton", "levenberg-marquardt")
 NOISE_FORMS = ("diagonal", "full")
 FILTER_FORMS = ("steady-state", "extended")
+FORMULATIONS = ("discrete", "continuous")
 DEFAULT_MAX_ITERATIONS = 30
 
 
@@ -29,6 +30,8 @@ class FilterErrorOptions(EstimationOptions):
     """``"diagonal"`` (one ``F_<state>`` per noisy state) or ``"full"`` (F lower triangular)."""
     filter_form: str = "steady-state"
     """``"steady-state"`` (one gain per maneuver) or ``"extended"`` (the time-varying filter)."""
+    formulation: str = "discrete"
+    """``"discrete"`` (the exact discrete filter, R joint) or ``"continuous"`` (the reference toolbox's)."""
 
     def checked(self) -> FilterErrorOptions:
         """A copy with ``start`` as floats, ``fixed`` a tuple and the method's alias resolved, once every
@@ -41,6 +44,14 @@ class FilterErrorOptions(EstimationOptions):
         method = METHOD_ALIASES.get(self.method, self.method) if isinstance(self.method, str) else self.method
         if method not in METHODS:
             raise ValueError(f"method: {method!r} is not one of {list(METHODS)}")
+        if self.formulation not in FORMULATIONS:
+            raise ValueError(f"formulation: {self.formulation!r} is not one of {list(FORMULATIONS)}")
+        if self.formulation == "continuous":
+            for field, value, only in (("filter_form", self.filter_form, "steady-state"),
+                                       ("process_noise_form", self.process_noise_form, "diagonal"),
+                                       ("method", method, "gauss-newton")):
+                if value != only:
+                    raise ValueError(f"{field}: formulation='continuous' takes {field}={only!r}, got {value!r}")
         self.check_iterations()
         check_method(self.integrator)
         return dataclasses.replace(self, start=start, fixed=fixed, method=method)
