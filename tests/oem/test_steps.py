@@ -61,6 +61,16 @@ def test_trial_steps_rejected_until_the_stage_ended(maneuver):
     h = pj.EstimationResult.from_json(json.dumps(d)).history
     assert h.steps()[-1] == (f"iteration {h.iteration[-1] + 1} (coupled): step rejected 20 times (the cost did "
                              "not fall as predicted), damping raised; the stage ended there")
+    two = pj.estimate(H.stable_model(), maneuver, start=BOTH, method="lm", schedule=[("decoupled", 4), ("coupled", 30)])
+    d = json.loads(two.to_json())
+    d["history"]["rejected"] = [1] * len(d["history"]["rejected"])  # more notes than the summary prints
+    many = pj.EstimationResult.from_json(json.dumps(d))
+    notes, n = many.history.steps(), len(many.history)
+    assert n == 10 and len(notes) == n  # 8 steps, and each of the 2 stages' trailing rejection
+    assert sum("the stage ended there" in line for line in notes) == 2
+    text = many.summary()
+    assert all(line in text for line in notes[:8]) and notes[8] not in text
+    assert f"... and {len(notes) - 8} more (result.history.steps())" in text
 
 
 def test_an_estimation_whose_steps_all_lowered_the_cost_has_no_notes(maneuver):
