@@ -20,6 +20,7 @@ import dataclasses
 import jax.numpy as jnp
 
 from ._compile import release_near_map_limit
+from ._design import _optimise as _design_optimise
 from ._fem import _solve as _fem_solve
 from ._model._coupling import resolve_coupling
 from ._model._hold import hold_trigonometry
@@ -38,7 +39,7 @@ __all__ = ["OutputErrorOptions", "Prepared", "bare_jacobian", "estimate_batch_ro
 
 def trace_counts() -> dict[str, int]:
     """How often each compiled program of ped_jax has been traced in this process."""
-    return {**_solve.TRACES, **_simulate.TRACES, **_fem_solve.TRACES, **_modal.TRACES}
+    return {**_solve.TRACES, **_simulate.TRACES, **_fem_solve.TRACES, **_modal.TRACES, **_design_optimise.TRACES}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -20,7 +20,7 @@ import optimistix as optx
 from .._compile import program
 from ._information import Arrays, Spec, criterion, excursion_ratios, information, respond, scaled_response
 
-TRACES = {"design": 0, "assess": 0}
+TRACES = {"design": 0, "design_assess": 0}
 """How often each program has been traced (one per structure)."""
 
 
@@ -48,7 +48,7 @@ optimise = program(_optimise, jit=jax.jit, static_argnums=(0, 1))
 
 
 def _assess(spec: Spec, arrays: Arrays, v):
-    TRACES["assess"] += 1
+    TRACES["design_assess"] += 1
     U, X, Y = respond(spec, arrays, v)
     return U, X, Y, information(spec, arrays, U, X), excursion_ratios(spec, arrays, X)
 

@@ -1,15 +1,14 @@
 """ped_jax.inputs.design: Fisher-optimal inputs (small models, few harmonics, few BFGS steps)."""
 
-import logging
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import STABLE_TRUTH, stable_model
 
 import ped_jax as pj
 from ped_jax import examples, inputs
-from tests.helpers import STABLE_TRUTH, stable_model
+from ped_jax._seam import trace_counts
 
 NOISE = {"alpha": 2e-4, "q": 5e-4}
 # one structure for the open-loop multisine tests: they share one compiled program
@@ -82,16 +81,15 @@ def test_monte_carlo_spread_matches_the_predicted_bounds(designed):
     assert 0.8 < ratio.mean() < 1.25, ratio
 
 
-def test_one_program_per_structure(designed, caplog):
-    """Other noise, limits, prior values, criterion and seed: nothing is compiled again."""
+def test_one_program_per_structure(designed):
+    """Other noise, limits, prior values, criterion and seed: nothing is traced again."""
+    before = trace_counts()
+    assert before["design"] > 0 and before["design_assess"] > 0  # the fixture's design traced them
     model = stable_model().with_parameters({"Ma": -7.0})
-    with jax.log_compiles(), caplog.at_level(logging.WARNING, logger="jax"):
-        caplog.clear()
-        other = inputs.design(model, **{**BASE, "noise": {"alpha": 1e-4, "q": 1e-3}, "amplitude": 0.03,
-                                        "excursions": {"alpha": 0.02}, "criterion": "D", "seed": 5})
-    compiled = [r.getMessage() for r in caplog.records if "_optimise" in r.getMessage()
-                or "_assess" in r.getMessage()]
-    assert compiled == []
+    other = inputs.design(model, **{**BASE, "noise": {"alpha": 1e-4, "q": 1e-3}, "amplitude": 0.03,
+                                    "excursions": {"alpha": 0.02}, "criterion": "D", "seed": 5})
+    after = trace_counts()
+    assert (after["design"], after["design_assess"]) == (before["design"], before["design_assess"])
     assert other.criterion == "D" and other.active and np.abs(other.u).max() <= 0.03 * (1 + 1e-12)
 
 
