@@ -2,7 +2,8 @@
 
 ``estimator = "output-error"`` (the default) runs :func:`ped_jax.estimate` with the
 other keys as its keywords, ``estimator = "filter-error"`` :func:`ped_jax.estimate_fem`
-(no ``schedule``; ``process_noise``, ``process_noise_form`` and ``filter_form`` of its own).
+(no ``schedule``; ``process_noise``, ``process_noise_form``, ``filter_form`` and
+``formulation`` of its own).
 The keys are the fields of the estimator's options object
 (:class:`~ped_jax._oem._options.OutputErrorOptions`,
 :class:`~ped_jax._fem._options.FilterErrorOptions`) but ``start`` and ``fixed``, which
@@ -25,7 +26,7 @@ _TYPES = {  # TOML types of the keywords (the schedule and the process noise are
     "method": str, "covariance": str, "integrator": str, "jacobian": str, "R_per_maneuver": bool,
     "max_iterations": int, "rtol": (int, float), "det_R_rtol": (int, float), "divergence_factor": (int, float),
     "initial_states": _GROUPS, "output_biases": _GROUPS, "state_biases": _GROUPS,
-    "process_noise": _GROUPS, "process_noise_form": str, "filter_form": str,
+    "process_noise": _GROUPS, "process_noise_form": str, "filter_form": str, "formulation": str,
 }
 _OPTIONS = {OUTPUT_ERROR: OutputErrorOptions, FILTER_ERROR: FilterErrorOptions}
 _NOT_KEYS = ("start", "fixed")  # from [parameters]
