@@ -13,10 +13,10 @@ The coupling KO, the iteration counts and the tolerances are data: one compiled
 stage serves every coupling and every schedule of a problem.
 
 Each recorded iteration keeps what its step did to the cost (:data:`STEP_OUTCOMES` of
-:mod:`ped_jax._results._history`), and each row the number of trial steps from it that
-the solver rejected: optimistix's Gauss-Newton takes every step (no line search, no
-halving), its Levenberg-Marquardt rejects one that lowers the cost by less than 1 % of the
-predicted fall and raises its damping (``ClassicalTrustRegion``).  A stage that converged
+:mod:`ped_jax._results._history`) and the number of trial steps the solver rejected before
+it: optimistix's Gauss-Newton takes every step (no line search, no halving), its
+Levenberg-Marquardt rejects one that lowers the cost by less than 1 % of the predicted
+fall and raises its damping (``ClassicalTrustRegion``).  A stage that converged
 keeps which rule stopped it (``STOP_*``).
 """
 
@@ -84,7 +84,7 @@ class History(eqx.Module):
     step_norm: Float[Array, " H"]
     stage: Int[Array, " H"]
     outcome: Int[Array, " H"]  # what the step to the row did to the cost: STEP_START, STEP_FELL, STEP_ROSE
-    rejected: Int[Array, " H"]  # trial steps from the row that the solver rejected
+    rejected: Int[Array, " H"]  # trial steps the solver rejected before it accepted the step to the row
     rows: Int[Array, ""]
 
 
@@ -314,8 +314,9 @@ class Stage(eqx.Module):
         nonfinite = accept & ~jnp.all(jnp.isfinite(eqx.combine(dyn, static).y_eval))
         record = (accept | (first & stop)) & (i < H)  # a diverged start is recorded too
         outcome = jnp.where(first, STEP_START, jnp.where(cost > h.cost[prev], STEP_ROSE, STEP_FELL))
-        rejected = ~stop & ~accepted & ~first & (i - 1 < H)  # LM: counted on the row it started from
-        history = _recorded(h, i, record, rejected, (theta, cost, jnp.exp(ldm), step_norm, s, outcome))
+        # the trial steps rejected since the last accepted one: optimistix's own count (GN: 0)
+        rejected = c_solver.num_steps_since_acceptance
+        history = _recorded(h, i, record, (theta, cost, jnp.exp(ldm), step_norm, s, outcome, rejected))
         n_acc = c.n_acc + record
         k = c.k + 1
         out_of_steps = (n_acc >= k_rows) | (k >= k_max)
@@ -338,14 +339,17 @@ class Stage(eqx.Module):
 
 
 
-def _recorded(h: History, i, record, rejected, row) -> History:
-    """``h`` with ``row`` (θ, cost, det R, step norm, stage, outcome) as row i where ``record``, and one
-    more rejected trial step counted on row i - 1 where ``rejected``."""
+def _recorded(h: History, i, record, row) -> History:
+    """``h`` with ``row`` (θ, cost, det R, step norm, stage, outcome, rejected trial steps) as row i
+    where ``record``.
+
+    Each field is written alike, and nothing else: the batch's programs (rounds and one plain
+    vmap) stay bit-identical to each other and to the history without the last two fields;
+    writing the rejections onto the row they started from (one more scatter), or keeping those
+    after a stage's last accepted step, changed XLA's fusion there and the estimates by 1 ulp."""
     def put(arr, v):
         return jnp.where(record, arr.at[i].set(v), arr)
 
-    theta, cost, det_R, step_norm, stage, outcome = row
-    refused = put(h.rejected, 0)
-    refused = jnp.where(rejected, refused.at[jnp.maximum(i - 1, 0)].add(1), refused)
+    theta, cost, det_R, step_norm, stage, outcome, rejected = row
     return History(put(h.theta, theta), put(h.cost, cost), put(h.det_R, det_R), put(h.step_norm, step_norm),
-                   put(h.stage, stage), put(h.outcome, outcome), refused, h.rows + record)
+                   put(h.stage, stage), put(h.outcome, outcome), put(h.rejected, rejected), h.rows + record)

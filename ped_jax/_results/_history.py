@@ -2,8 +2,8 @@
 
 Inside the compiled stage loop (:mod:`ped_jax._oem._stage`) each history row gets a small
 integer ``outcome``, how the step that led to it changed the cost, and a count ``rejected``
-of the trial steps tried from it and rejected (Levenberg-Marquardt); the host turns them
-into text (:meth:`History.steps`), as the reference toolbox prints "iteration 1: cost rose;
+of the trial steps rejected before that step was accepted (Levenberg-Marquardt); the host
+turns them into text (:meth:`History.steps`), as the reference toolbox prints "iteration 1: cost rose;
 step halved".  ped_jax halves no step: Gauss-Newton keeps the full step (optimistix's
 ``GaussNewton`` has no line search), Levenberg-Marquardt rejects a trial step whose cost
 falls by less than 1 % of the fall its linear model predicts (a rise included) and raises
@@ -30,8 +30,11 @@ class History:
     ``outcome[k]`` says how the step to row k changed the ML cost (:data:`STEP_OUTCOMES`:
     ``"start"`` for a stage's first row, which re-evaluates its start under the stage's
     coupling; ``"cost fell"``; ``"cost rose"``: the cost at row k is above row k-1's, and the
-    step was accepted); ``rejected[k]`` counts the trial steps from row k that were rejected
-    (Levenberg-Marquardt; always 0 for Gauss-Newton).  :meth:`steps` gives them as text.
+    step was accepted); ``rejected[k]`` counts the trial steps from row k - 1 that the solver
+    rejected before it accepted the step to row k (Levenberg-Marquardt; always 0 for
+    Gauss-Newton and on a stage's first row).  Trial steps rejected after a stage's last
+    accepted one, until it stopped at its limit of passes, are not counted.  :meth:`steps`
+    gives them as text.
     Both are None where not recorded: the filter and equation error methods, and documents
     written before they were.
     """
@@ -73,15 +76,14 @@ class History:
             return []
         lines = []
         for k in range(len(self)):
-            i, where = int(self.iteration[k]), f"({self.coupling[k]})"
-            if self.outcome[k] != STEP_START:  # the step from row k - 1, of the same stage
-                rejected, rose = _rejections(self._rejected(k - 1)), self.outcome[k] == STEP_ROSE
-                accepted = (f"cost rose ({self.cost[k - 1]:.7g} -> {self.cost[k]:.7g}); step accepted" if rose
-                            else "then step accepted")
-                if rejected or rose:
-                    lines.append(f"iteration {i} {where}: " + "; ".join(filter(None, [rejected, accepted])))
-            if (k + 1 == len(self) or self.stage[k + 1] != self.stage[k]) and self._rejected(k):
-                lines.append(f"iteration {i + 1} {where}: {_rejections(self._rejected(k))}; the stage ended there")
+            if self.outcome[k] == STEP_START:
+                continue
+            rejected, rose = _rejections(self._rejected(k)), self.outcome[k] == STEP_ROSE
+            accepted = (f"cost rose ({self.cost[k - 1]:.7g} -> {self.cost[k]:.7g}); step accepted" if rose
+                        else "then step accepted")
+            if rejected or rose:
+                lines.append(f"iteration {int(self.iteration[k])} ({self.coupling[k]}): "
+                             + "; ".join(filter(None, [rejected, accepted])))
         return lines
 
     def _rejected(self, k: int) -> int:

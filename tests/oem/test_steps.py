@@ -38,7 +38,7 @@ def test_a_step_that_raised_the_cost_is_in_the_history_and_the_summary(maneuver)
     np.testing.assert_array_equal(back.history.outcome, h.outcome)
 
 
-def test_rejected_trial_steps_are_counted_on_the_row_they_started_from(maneuver):
+def test_rejected_trial_steps_are_counted_on_the_row_of_the_step_accepted_after_them(maneuver):
     """Levenberg-Marquardt: the rows plus the rejected trials are the passes the loop made (counted apart)."""
     for start, expected in ((ROSE, "iteration 1 (coupled): step rejected twice (the cost did not fall as "
                                    "predicted), damping raised; then step accepted"),
@@ -47,30 +47,25 @@ def test_rejected_trial_steps_are_counted_on_the_row_they_started_from(maneuver)
         (r,), stats = _seam.estimate_batch_rounds(H.stable_model(), [maneuver], start=start, method="lm",
                                                   schedule=[("coupled", 30)], passes_per_round=None)
         h = r.history
-        assert r.converged and h.rejected[0] == 2 and h.rejected.sum() == 2, h.rejected
+        assert r.converged and h.rejected[1] == 2 and h.rejected.sum() == 2, h.rejected
         assert stats["member_passes"] == len(h) + h.rejected.sum()
         assert h.steps()[0].startswith(expected) and h.steps()[0] in r.summary()
         single = pj.estimate(H.stable_model(), maneuver, start=start, method="lm", schedule=[("coupled", 30)])
         assert single.history.rows() == h.rows()
 
 
-def test_trial_steps_rejected_until_the_stage_ended(maneuver):
-    r = pj.estimate(H.stable_model(), maneuver, start=BOTH, method="lm", schedule=[("coupled", 30)])
+def test_the_summary_prints_eight_step_notes_and_counts_the_rest(maneuver):
+    start = {"Za": -1.215, "Zde": 0.092, "Ma": -4.88, "Mq": 0.475, "Mde": -0.5}
+    r = pj.estimate(H.stable_model(), maneuver, start=start, method="lm", schedule=[("coupled", 30)])
+    assert len(r.history) == 11 and r.history.rejected.tolist() == [0, 0, 2] + [0] * 8
     d = json.loads(r.to_json())
-    d["history"]["rejected"][-1] = 20  # as if the stage had stopped at its rejection limit there
-    h = pj.EstimationResult.from_json(json.dumps(d)).history
-    assert h.steps()[-1] == (f"iteration {h.iteration[-1] + 1} (coupled): step rejected 20 times (the cost did "
-                             "not fall as predicted), damping raised; the stage ended there")
-    two = pj.estimate(H.stable_model(), maneuver, start=BOTH, method="lm", schedule=[("decoupled", 4), ("coupled", 30)])
-    d = json.loads(two.to_json())
-    d["history"]["rejected"] = [1] * len(d["history"]["rejected"])  # more notes than the summary prints
+    d["history"]["outcome"] = [0] + [2] * 10  # as if every step had raised the cost
     many = pj.EstimationResult.from_json(json.dumps(d))
-    notes, n = many.history.steps(), len(many.history)
-    assert n == 10 and len(notes) == n  # 8 steps, and each of the 2 stages' trailing rejection
-    assert sum("the stage ended there" in line for line in notes) == 2
+    notes = many.history.steps()
+    assert len(notes) == 10 and notes[1].startswith("iteration 2 (coupled): step rejected twice")
     text = many.summary()
-    assert all(line in text for line in notes[:8]) and notes[8] not in text
-    assert f"... and {len(notes) - 8} more (result.history.steps())" in text
+    assert all(line in text for line in notes[:8]) and notes[8] not in text and notes[9] not in text
+    assert "... and 2 more (result.history.steps())" in text
 
 
 def test_an_estimation_whose_steps_all_lowered_the_cost_has_no_notes(maneuver):
