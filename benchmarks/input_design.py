@@ -19,7 +19,8 @@ cold design time of a 20 s two-input (elevator, thrust) multisine with 30 harmon
 on the HFB-320 (target <= 60 s, in a fresh process with the compile cache off).
 
     python benchmarks/input_design.py            # full run (100 seeds; several minutes)
-    python benchmarks/input_design.py --quick    # smoke run: small designs, 16 seeds, no timing case
+    python benchmarks/input_design.py --quick    # smoke run: a 2-state short period only (4 s, 10 BFGS
+                                                 # steps, 8 seeds), no timing case
 
 Prints a table and writes benchmarks/results/input_design.json (``--quick``: input_design_quick.json).
 """
@@ -117,16 +118,27 @@ HFB_NOISE = {"V": 0.1, "alpha": 0.05 * DEG, "theta": 0.05 * DEG, "q": 0.1 * DEG,
 def hfb(quick: bool, two_inputs: bool = False, harmonics: int | None = None):
     model = hfb320.model()
     x0, u0 = hfb320_trim(model)
-    dt, duration, t_start = 0.05, 20.0, 0.5
+    dt, duration, t_start = 0.05, 8.0 if quick else 20.0, 0.5
     T = duration - 2 * t_start
     kw = dict(noise=HFB_NOISE, amplitude=2 * DEG, duration=duration, dt=dt, inputs=("delta_e",), t_start=t_start,
-              f_min=0.05, f_max=1.0 if quick else 1.5, initial_state=x0, base_inputs=u0, step_3211=1.0,
-              excursions={"alpha": 5 * DEG, "V": 10.0}, starts=4 if quick else 8, max_steps=60 if quick else 200)
+              f_min=0.05, f_max=0.6 if quick else 1.5, initial_state=x0, base_inputs=u0, step_3211=1.0,
+              excursions={"alpha": 5 * DEG, "V": 10.0}, starts=2 if quick else 8, max_steps=10 if quick else 200)
     if two_inputs:
         k = harmonics or 30
         kw.update(inputs=("delta_e", "F_e"), amplitude={"delta_e": 2 * DEG, "F_e": 2000.0},
                   f_min=1.0 / T, f_max=(2 * k + 0.5) / T, starts=4, max_steps=100)
     return model, kw, None
+
+
+# -- the smoke run's case: a stable short period (alpha, q; elevator) ------------------------------
+def short_period(quick: bool = True):
+    """The smallest case (``--quick``): a linear 2-state short period, 4 s, 3 harmonics."""
+    model = pj.LinearModel(states=("alpha", "q"), inputs=("de",), outputs=("alpha", "q"),
+                           parameters={"Za": -1.5, "Zde": -0.2, "Ma": -8.0, "Mq": -2.5, "Mde": -10.0},
+                           F=[["Za", 1.0], ["Ma", "Mq"]], G=[["Zde"], ["Mde"]], name="short period")
+    kw = dict(noise={"alpha": 2e-4, "q": 5e-4}, amplitude=0.02, duration=4.0, dt=0.05, t_start=0.5, f_min=0.3,
+              f_max=1.0, excursions={"alpha": 0.01}, step_3211=0.4, starts=2, max_steps=10)
+    return model, kw, "coupled"
 
 
 # -- Monte Carlo --------------------------------------------------------------------------------
@@ -142,8 +154,11 @@ def monte_carlo(model, design, noise, schedule, seeds: int) -> dict:
         values = np.array([design.values[p] for p in design.parameters])
         pred = np.array([cand.std[p] for p in design.parameters])
         ratio = sd / pred
+        own = np.median([[r.std[p] for p in design.parameters] for r in ok], axis=0)  # the estimator's CR std
         out[name] = {"converged": len(ok), "seeds": seeds,
-                     "sample_std": dict(zip(design.parameters, sd)), "predicted_std": dict(zip(design.parameters, pred)),
+                     "estimator_std_over_predicted": dict(zip(design.parameters, own / pred)),
+                     "sample_std": dict(zip(design.parameters, sd)),
+                     "predicted_std": dict(zip(design.parameters, pred)),
                      "sample_over_predicted": dict(zip(design.parameters, ratio)),
                      "max_deviation": float(np.max(np.abs(ratio - 1.0))),
                      "sample_worst_rel": float(np.max(sd / np.abs(values))),
@@ -152,8 +167,11 @@ def monte_carlo(model, design, noise, schedule, seeds: int) -> dict:
     return out
 
 
-def run_case(name: str, quick: bool, seeds: int) -> dict:
-    model, kw, schedule = fighter(quick) if name == "fighter" else hfb(quick)
+def run_case(name: str, quick: bool, seeds: int, out_dir=None) -> dict:
+    cases = {"fighter": fighter, "hfb320": hfb, "short_period": short_period}
+    if name not in cases:
+        raise SystemExit(f"--cases: {name!r} is not one of {list(cases)}")
+    model, kw, schedule = cases[name](quick)
     t = time.perf_counter()
     d = inputs.design(model, **kw)
     seconds = time.perf_counter() - t
@@ -163,7 +181,7 @@ def run_case(name: str, quick: bool, seeds: int) -> dict:
     mc = monte_carlo(model, d, kw["noise"], schedule, seeds)
     predicted_rank = sorted(worst, key=worst.get)
     sample_rank = sorted(mc, key=lambda n: mc[n]["sample_worst_rel"])
-    d.plot(path=os.path.join(C.RESULTS, f"input_design_{name}{'_quick' if quick else ''}.png"))
+    d.plot(path=os.path.join(out_dir or C.RESULTS, f"input_design_{name}{'_quick' if quick else ''}.png"))
     return {"how": d.how, "design_s": seconds, "active": d.active, "worst_rel": worst,
             "over_3211": worst["3211"] / worst["designed"], "over_multisine": worst["multisine"] / worst["designed"],
             "rel_std": {n: c.rel_std for n, c in d.candidates.items()},
@@ -188,14 +206,16 @@ def cold_timing(harmonics: int) -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--cases", default="fighter,hfb320")
+    ap.add_argument("--cases", default=None, help="fighter, hfb320, short_period (default: fighter,hfb320; "
+                    "--quick: short_period)")
     ap.add_argument("--seeds", type=int, default=None)
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    seeds = args.seeds or (16 if args.quick else 100)
+    seeds = args.seeds or (8 if args.quick else 100)
+    cases = args.cases or ("short_period" if args.quick else "fighter,hfb320")
     report = {"machine": C.machine(), "targets": TARGETS, "seeds": seeds, "cases": {}}
-    for name in args.cases.split(","):
-        report["cases"][name] = run_case(name, args.quick, seeds)
+    for name in cases.split(","):
+        report["cases"][name] = run_case(name, args.quick, seeds, args.out)
     if not args.quick:
         report["cold_two_input_30_harmonics"] = cold_timing(30)
     rows = []

@@ -138,3 +138,26 @@ def test_compile_cost_quick(tmp_path, capsys):
     assert coupled["status"] == default["status"] == "converged"
     for r in case["rows"]:
         assert r["first_call_s"] >= r["compile"] > 0, r["program"]
+
+
+def test_input_design_quick(tmp_path, capsys):
+    import input_design
+
+    report = input_design.main(["--quick", "--seeds", "6", "--out", str(tmp_path)])
+    assert "| case |" in capsys.readouterr().out
+    saved = json.loads((tmp_path / "input_design_quick.json").read_text())
+    assert set(saved) >= {"machine", "targets", "seeds", "cases"} and saved["seeds"] == 6
+    assert (tmp_path / "input_design_short_period_quick.png").stat().st_size > 0
+    case = report["cases"]["short_period"]
+    worst = case["worst_rel"]
+    assert set(worst) == {"designed", "3211", "multisine"}
+    assert case["over_3211"] == pytest.approx(worst["3211"] / worst["designed"])
+    assert sorted(case["predicted_rank"]) == sorted(case["sample_rank"]) == sorted(worst)
+    for name, mc in case["monte_carlo"].items():
+        # every seed estimated from the truth, the sample spread of the estimates of the order of the CR std
+        assert mc["converged"] == mc["seeds"] == 6, name
+        assert mc["predicted_worst_rel"] == pytest.approx(worst[name]), name
+        assert all(0.2 < r < 3.0 for r in mc["sample_over_predicted"].values()), (name, mc["sample_over_predicted"])
+        # the limits hold on every input: the peak at most the amplitude, |alpha| within its excursion
+        assert case["limits"][name]["peak"]["de"] <= 1 + 1e-9, name
+        assert case["limits"][name]["excursion"]["alpha"] <= 1 + 1e-9, name

@@ -72,9 +72,12 @@ def test_information_is_the_estimators(designed):
 
 
 def test_monte_carlo_spread_matches_the_predicted_bounds(designed):
+    """32 noise seeds, each estimated by pj.estimate (the program test_information_is_the_estimators
+    compiled; the benchmark's Monte Carlo runs pj.estimate_batch)."""
     model = stable_model()
     ms = [designed.maneuver(noise=NOISE, seed=100 + k, name=f"m{k}") for k in range(32)]
-    results = pj.estimate_batch(model, ms, schedule="coupled")
+    results = [pj.estimate(model, m, schedule="coupled") for m in ms]
+    assert all(r.status.name == "CONVERGED" for r in results)
     est = np.array([[r.params[n] for n in designed.parameters] for r in results])
     ratio = est.std(axis=0, ddof=1) / np.array([designed.designed.std[n] for n in designed.parameters])
     assert np.all((ratio > 0.6) & (ratio < 1.5)), ratio
@@ -105,20 +108,10 @@ def test_criteria_d_and_a_improve_on_the_multisine():
             assert a(c) < a(ms)
 
 
-def test_steps_family_levels_on_the_switching_grid():
-    d = inputs.design(stable_model(), **{**BASE, "family": "steps", "step": 0.5, "max_steps": 15})
-    assert d.family == "steps" and d.step == pytest.approx(0.5) and d.levels.shape == (1, 10)
-    k = np.round(d.t / 0.05).astype(int)
-    inside = (k >= 10) & (k < 110)
-    np.testing.assert_allclose(d.u[inside, 0], d.levels[0][(k[inside] - 10) // 10], atol=1e-15)
-    assert np.all(d.u[~inside, 0] == 0)
-    assert np.abs(d.u).max() <= 0.02 * (1 + 1e-12)
-    assert np.abs(d.designed.X[:, 0]).max() <= 0.01 * (1 + 1e-9)
-
-
-def test_closed_loop_design_of_the_unstable_airframe_decoupled():
-    """The linear unstable fighter flown through alpha/q feedback: the stick is designed, the
-    canard the loop moves is the estimation model's input, the information the decoupled one's."""
+def test_closed_loop_steps_design_of_the_unstable_airframe_decoupled():
+    """The linear unstable fighter flown through alpha/q feedback: the stick is designed (the steps
+    family: free levels on the switching grid), the canard the loop moves is the estimation model's
+    input, the information the decoupled one's.  One design serves both features (one compile)."""
     model = examples.unstable_linear_model()
     ka, kq = examples.FEEDBACK["k_alpha"], examples.FEEDBACK["k_q"]
 
@@ -143,9 +136,16 @@ def test_closed_loop_design_of_the_unstable_airframe_decoupled():
     noise = {"alpha": 1e-3, "q": 2e-3, "theta": 1e-3}
     d = inputs.design(model, noise=noise, amplitude=0.02, duration=1.5, dt=0.0125, t_start=0.1, period=1.2,
                       inputs=("stick",), closed_loop=closed_loop, coupling="decoupled", f_max=4.0,
-                      excursions={"alpha": 0.05}, step_3211=0.15, starts=2, max_steps=15)
+                      family="steps", step=0.15, excursions={"alpha": 0.05}, step_3211=0.15, starts=2,
+                      max_steps=15)
     assert "closed loop" in d.how and "decoupled" in d.how
     assert d.input_names == ("stick",) and d.model_inputs == ("eta",)
+    # the steps family: 8 levels of 0.15 s (12 samples) from t_start = 0.1 s (sample 8), zero elsewhere
+    assert d.family == "steps" and d.step == pytest.approx(0.15) and d.levels.shape == (1, 8)
+    k = np.round(d.t / 0.0125).astype(int)
+    inside = (k >= 8) & (k < 8 + 8 * 12)
+    np.testing.assert_allclose(d.u[inside, 0], d.levels[0][(k[inside] - 8) // 12], atol=1e-15)
+    assert np.all(d.u[~inside, 0] == 0)
     c = d.designed
     X = np.asarray(c.X)
     np.testing.assert_allclose(c.U[:, 0], -ka * X[:, 0] - kq * X[:, 1] + c.v[:, 0], atol=1e-12)
