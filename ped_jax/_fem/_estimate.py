@@ -16,6 +16,7 @@ problem up and reads the solution; :mod:`ped_jax._fem._core` has the maths.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from typing import NamedTuple
@@ -34,6 +35,7 @@ from ._core import Spec
 from ._options import FilterErrorOptions
 from ._result import from_iteration
 from ._solve import solve_fem, solve_fem_batch
+from ._start import after, maneuver_starts, noise_start, start_from
 
 DEFAULT_F_FRACTION = 0.1
 """Default start of F_i: a random walk F w over the maneuver's duration T moves state i by F√T;
@@ -171,7 +173,7 @@ def _transform(model, free_m, free_f, offs, values, R0, theta0, lay) -> tuple[Tr
 def estimate_fem(
     model: Model,
     maneuvers,
-    start: Mapping[str, float] | None = None,
+    start: Mapping[str, float] | EstimationResult | None = None,
     fixed: Sequence[str] = (),
     *,
     process_noise: Sequence[str] | Mapping[str, float] | None = None,
@@ -200,7 +202,13 @@ def estimate_fem(
     Arguments:
         model, maneuvers, start, fixed: as for :func:`estimate`; ``start`` and
             ``fixed`` also take the ``F_<state>`` names (fix them at 0: the output
-            error method).
+            error method).  ``start`` may also be an :class:`EstimationResult` (of
+            :func:`estimate`, or of an earlier filter error estimate): θ and the
+            per-maneuver parameters start from its values, the process noise from
+            its residuals (F = σ√(2/τ) of each measured state's residual read as a
+            first-order Gauss-Markov process; a filter error result gives its own F),
+            and the result reports its stages and then the filter error stage
+            (``stages``, ``history``; ``iterations`` counts all).
         process_noise: the states driven by process noise: None (all), a sequence
             of state names (default start: F√T, the random walk's spread over the
             maneuver's duration T, at 10 % of the measured state's std), or state ->
@@ -247,6 +255,8 @@ def estimate_fem(
 def estimate_fem_with(model: Model, maneuvers, options: FilterErrorOptions) -> EstimationResult:
     """:func:`estimate_fem` with its options as one object."""
     ms = _as_maneuvers(maneuvers)
+    if isinstance(options.start, EstimationResult):
+        return _after_output_error(model, ms, options)
     o = options.checked()
     su, data = setup_problem(model, ms, prepare(model, ms, 10.0), o)
     if o.formulation == "continuous":
@@ -258,6 +268,17 @@ def estimate_fem_with(model: Model, maneuvers, options: FilterErrorOptions) -> E
     out = solve_fem(su.spec, su.tr, su.z0, su.fixed_values, data, np.int64(o.max_iterations), np.float64(o.rtol),
                     method=o.method, relax=su.relax, capacity=o.capacity)
     return from_iteration(model, ms, su, jax.device_get(out), int(o.max_iterations), data)
+
+
+def _after_output_error(model, ms, options: FilterErrorOptions) -> EstimationResult:
+    """The filter error stage from a previous estimate (:mod:`ped_jax._fem._start`)."""
+    prior = options.start
+    start = start_from(model, prior)
+    process_noise, taken = noise_start(model, ms, prior, options.process_noise)
+    o = dataclasses.replace(options, start=start, process_noise=process_noise)
+    su, _ = setup_problem(model, ms, prepare(model, ms, 10.0), o.checked())
+    o = dataclasses.replace(o, start={**start, **maneuver_starts(prior, su.spec.maneuver_free)})
+    return after(prior, estimate_fem_with(model, ms, o), taken)
 
 
 def estimate_fem_batch(

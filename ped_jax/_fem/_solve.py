@@ -25,7 +25,7 @@ import numpy as np
 import optimistix as optx
 
 from .._compile import program
-from .._oem._problem import Transform
+from .._oem._problem import _LOWER, Transform
 from .._types import Array, Bool, Float, Int
 from ._core import AtPoint, Spec, scoring_pass
 
@@ -33,12 +33,36 @@ CONVERGED, MAX_ITERATIONS, NO_DESCENT, UNUSABLE_START = 0, 1, 2, 3
 HALVINGS = 10
 """Gauss-Newton: step halvings (LM: trust-region shrinks) in a row before the iteration gives up."""
 COST_TOL = 1e-12
+STEP_CR = 1e4
+"""Gauss-Newton: converged when the next scoring step over θ and F is below STEP_CR × rtol CR std (its
+Mahalanobis norm in the Fisher information, √(δzᵀ M δz); 0.01 CR std at the default rtol 1e-6): a step
+that no bound could tell from none.  Measured: on the lateral gust from the output error estimate a
+tiny, poorly determined F_r (2.8e-5, its steps shrinking by about 0.8 an iteration) kept the relative
+change rule going for 60 iterations, the cost flat to 0.005 after 15."""
 FLAT = 1e-13
 """A trial step predicted to lower the cost by less than this, relative, cannot be told from rounding."""
 R_START_FLOOR = 0.1
 """The start of R's diagonal is at least this fraction of the innovation variance."""
 RELAX_ROUNDS = 2
 """R is started from the innovations this many times before the scoring steps."""
+ON_BOUND = 1e-6
+"""On its floor: R within this fraction of the floor above it; a Gauss-Newton step that reaches past
+the floor from there holds it."""
+STEP_FACTOR = 10.0
+"""A noise entry (F's diagonal, R) moves by at most this factor (its distance from the bound) in one
+Gauss-Newton or Levenberg-Marquardt step.  Measured: on the lateral gust from a 30-50 % start F's log
+step put F_β up by e^5990 along a near-singular direction of the information, beyond what ten halvings
+bring back (Gauss-Newton stopped after 1 iteration on 5 of 16 seeds); and a fall by e^-7.6 in one step
+left F_α of a turbulent short period at 1.4e-7, where its gradient on the log scale vanishes and it
+cannot come back."""
+HOLD_F = 1e-3
+"""An F entry below this fraction of its start whose Gauss-Newton step in θ reaches past 0 goes onto its
+bound (1e-7 of its start, below ``_result.F_ZERO``) and is held there.
+Measured: on the lateral gust from the output error estimate F_p and F_r at 2e-5 to 5e-5 of their
+starts, their log steps of -10⁴ promised a fall of the cost that no move could give, and Armijo's test
+rejected ten halvings in a row ('no step lowered the cost', 2 of 16 seeds)."""
+NEAR_BOUND = 1e-3
+"""R's step down where no F is free takes it at most this factor nearer its floor."""
 
 
 def make_parts(method: str):
@@ -97,7 +121,45 @@ def _relaxed_R(spec: Spec, tr: Transform, z, at: AtPoint, relax):
     return jnp.where(ok & jnp.all(jnp.isfinite(z_new)), z_new, z)
 
 
-def _scoring_step(descent, search, c: _Carry, trial, kinds_theta, max_iterations, rtol, capacity) -> _Carry:
+def trial_point(z, dz, noise: tuple[tuple[int, ...], tuple[int, ...]], hold_below, newton: bool, off=(),
+                scale=None, r_entries=(), hold_at=None):
+    """(the trial point, the step with the held entries zeroed): z + dz, where the noise entries (F's
+    diagonal and R, θ = lo + eᶻ, :func:`noise_entries`) move by at most a factor :data:`STEP_FACTOR`;
+    R where no F is free falls faster (down to :data:`NEAR_BOUND` of the way in one step); and, for
+    Gauss-Newton (Levenberg-Marquardt's trust region judges the move itself), an entry is held where it
+    sits on its bound (z below ``hold_below``) and its step in θ reaches past it (dz <= -1): a
+    projected step.  ``off``: (z index, its row's and column's diagonal z index) of a full F's entries
+    below the diagonal (``scale`` their z scale); ``r_entries``: R's.  Steps with |dz| <= 1/2 are z + dz, as before."""
+    grow, fall = noise
+    if not grow:
+        return z + dz, dz
+    ix = np.asarray(grow)
+    x = dz[ix]
+    held = (x <= -1.0) & (z[ix] <= hold_below[ix]) & newton
+    dz = dz.at[ix].set(jnp.where(held, 0.0, x))
+    x = dz[ix]
+    # a held F goes onto its bound (below _result.F_ZERO of its start, where the result says so)
+    onto = jnp.where(held & (hold_below[ix] > hold_at[ix]), jnp.minimum(z[ix], hold_at[ix]), z[ix])
+    # at most a factor STEP_FACTOR up, and for F down, in one step (a trust region on the log scale);
+    # R falls as before (onto its floor at once where the data put it there)
+    is_r = np.asarray([i in r_entries for i in grow])
+    low = np.where(is_r, -np.inf, -np.log(STEP_FACTOR))
+    z1 = (z + dz).at[ix].set(onto + jnp.clip(x, low, np.log(STEP_FACTOR)))
+    if off:  # a full F's entry below the diagonal: by at most STEP_FACTOR - 1 times √(F_ii F_jj)
+        k, a, b = (np.asarray(v) for v in zip(*off))
+        most = (STEP_FACTOR - 1.0) * jnp.sqrt(jnp.exp(z[a] + z[b])) / scale[k]  # F_ii F_jj: log scale, bound 0
+        z1 = z1.at[k].set(z[k] + jnp.clip(dz[k], -most, most))
+    if fall:
+        ix = np.asarray(fall)
+        x = dz[ix]
+        down = jnp.minimum(x, -0.5 + jnp.log(jnp.maximum(2.0 * (1.0 + x), NEAR_BOUND)))
+        z1 = z1.at[ix].set(jnp.where(x < -0.5, z[ix] + down, z1[ix]))
+    return z1, dz
+
+
+def _scoring_step(descent, search, c: _Carry, trial, kinds_theta, max_iterations, rtol, capacity,
+                  noise=((), ()), newton=False, hold_below=None, r_entries=(), off=(), tr_scale=None,
+                  hold_at=None) -> _Carry:
     """One trial of optimistix's quasi-Newton step (the search judges, the descent proposes),
     then the estimator's record and stopping rule."""
     f, g, M, at = trial
@@ -109,7 +171,13 @@ def _scoring_step(descent, search, c: _Carry, trial, kinds_theta, max_iterations
         accept, lambda: (c.y_eval, new_info, at, descent.query(c.y_eval, new_info, c.descent_state)),
         lambda: (c.y, c.f_info, c.at, c.descent_state))
     y_descent, _ = descent.step(step_size, descent_state)
-    y_eval = z + y_descent
+    y_eval, y_step = trial_point(z, y_descent, noise, hold_below, newton, off, tr_scale, r_entries,
+                                  hold_at)
+    # After an acceptance the search restarts at the full step: -g·δz is its squared size in CR std.  Not
+    # while an R not yet held on its floor steps past it (a noise-free channel: the floor is its answer).
+    pending = jnp.any(y_step[np.asarray(r_entries)] <= -1.0) if r_entries else False
+    small_step = (newton & accept & (c.rows > 0) & ~pending
+                  & (-jnp.dot(new_info.grad, y_step) <= (STEP_CR * rtol) ** 2))
 
     T, F = c.history
     rows = c.rows
@@ -118,6 +186,7 @@ def _scoring_step(descent, search, c: _Carry, trial, kinds_theta, max_iterations
     prev = T[jnp.maximum(rows - 1, 0)]
     change = jnp.max(jnp.abs(theta - prev) / jnp.maximum(jnp.abs(theta), 1e-300))
     converged = accept & (rows > 0) & ((change <= rtol) | (jnp.abs(f - F[rows - 1]) <= COST_TOL))
+    converged = converged | small_step
     # A rejected trial whose predicted decrease is below the cost's rounding: nothing left to gain.
     pred = jnp.dot(f_info.grad, y_eval - z)
     converged = converged | (~accept & (rows > 1) & (jnp.abs(pred) <= FLAT * (1.0 + jnp.abs(f))))
@@ -132,6 +201,36 @@ def _scoring_step(descent, search, c: _Carry, trial, kinds_theta, max_iterations
                        jnp.where(out_of, MAX_ITERATIONS, jnp.where(misses > HALVINGS, NO_DESCENT, c.status))))
     return _Carry(c.relax_left, z, y_eval, f_info, at, search_state, descent_state, rows, misses, stop, status,
                   (T, F))
+
+
+def noise_entries(spec: Spec) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """(grow, fall): the entries of z that are F's diagonal or R, and those R entries whose step down is
+    taken as the step in θ (where no F entry is free).
+
+    dz is the Fisher-scoring step in z, so x = dz = δθ / (θ - lo) is the step in θ relative to the
+    distance from the bound, which lands at (θ - lo)(1 + x); z + dz lands at (θ - lo) eˣ instead.  For
+    x <= -1 (the data put R below its floor: a noise-free record) that is a factor e a step: measured,
+    R falling a factor e an iteration, the cost by N·ny/2, 21 iterations on the noise-free unstable
+    fighter with F_q fixed.  So R's step down is ln max(2(1 + x), NEAR_BOUND) - 1/2 for x < -1/2 (C⁰ at
+    -1/2) unless x is below that.  Only where F is fixed: where F is free, a falling R may be F absorbing
+    the innovations (the degenerate likelihood); measured, with that faster fall R_β went to its floor
+    on the lateral gust from a 30-50 % start, and F_β to 4e-7 on another seed.
+    """
+    f_free = any(n.startswith("F_") for n in spec.names if n not in spec.model.parameters)
+    r_names = {f"R_{o}" for o in spec.model.outputs}
+    f_names = {f"F_{s}" for s in spec.noisy}
+    lower = [i for i, (n, k) in enumerate(zip(spec.free, spec.kinds)) if k == _LOWER]
+    grow = tuple(i for i in lower if spec.free[i] in r_names | f_names)
+    fall = () if f_free else tuple(i for i in lower if spec.free[i] in r_names)
+    return grow, fall
+
+
+def off_diagonal_steps(spec: Spec) -> tuple[tuple[int, int, int], ...]:
+    """(z index, its row's diagonal z index, its column's) of a full F's free entries below the diagonal."""
+    ix = {n: i for i, n in enumerate(spec.free)}
+    st = spec.model.states
+    return tuple((ix[n], ix[f"F_{st[i]}"], ix[f"F_{st[j]}"]) for n, i, j in spec.off_diagonal
+                 if n in ix and f"F_{st[i]}" in ix and f"F_{st[j]}" in ix)
 
 
 @functools.partial(jax.jit, static_argnums=0)
@@ -180,12 +279,20 @@ def _solve(spec, tr, z0, fixed_values, data, max_iterations, rtol, method, relax
     whose body makes one forward pass at its trial point."""
     descent, search = make_parts(method)
     kinds_theta = lambda z: tr.theta(spec.kinds, z)  # noqa: E731
+    noise = noise_entries(spec)
+    r_entries = tuple(i for i in noise[0] if spec.free[i].startswith("R_"))
+    off = off_diagonal_steps(spec)
+    # On its bound: R within ON_BOUND of its floor (relative), F (bound 0) below ON_BOUND of its start.
+    hold_below = jnp.where(tr.lo > 0, jnp.log(ON_BOUND * jnp.maximum(tr.lo, 1e-300)), z0 + np.log(HOLD_F))
+    hold_at = jnp.where(tr.lo > 0, hold_below, z0 + np.log(0.1 * ON_BOUND))  # F: 1e-7 of its start
 
     def body(c: _Carry) -> _Carry:
         trial = _pass(spec, tr, c.y_eval, fixed_values, data)
         relaxing = lambda c: eqx.tree_at(lambda k: (k.y_eval, k.relax_left), c,  # noqa: E731
                                          (_relaxed_R(spec, tr, c.y_eval, trial[3], relax), c.relax_left - 1))
-        scoring = lambda c: _scoring_step(descent, search, c, trial, kinds_theta, max_iterations, rtol, capacity)  # noqa: E731
+        scoring = lambda c: _scoring_step(descent, search, c, trial, kinds_theta, max_iterations, rtol,  # noqa: E731
+                                          capacity, noise, method == "gauss-newton", hold_below, r_entries, off,
+                                          tr.scale, hold_at)
         return jax.lax.cond(c.relax_left > 0, relaxing, scoring, c) if relax else scoring(c)
 
     c = jax.lax.while_loop(lambda c: ~c.stop, body, _start(spec, tr, z0, fixed_values, data, search, descent, relax,
