@@ -28,8 +28,10 @@ demo: $(VENV)/.runtime
 # The tests start many Python processes: each module's bytecode is written by the first that
 # imports it, even where the environment says PYTHONDONTWRITEBYTECODE (compiling all of the
 # venv beforehand took 7.5 s).
+# Each worker runs whole files (--dist loadscope; tests/conftest.py hands out the longest first), so
+# that a file's module fixtures are made once and not on every worker.
 test: $(VENV)/.test-extras
-	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest -q -n auto
+	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest -q -n auto --dist loadscope
 
 # The documentation site (mkdocs.yml, docs/) into site/, strict: a warning or a broken
 # reference fails.  A .venv made before the docs extra existed gets it first.

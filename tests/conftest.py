@@ -31,6 +31,29 @@ import pytest  # noqa: E402
 
 from ped_jax._seam import release_near_map_limit  # noqa: E402
 
+# The longest-running files, longest first (worker-seconds of a full run, 2026-12-18).  `make test`
+# gives each worker whole files (--dist loadscope), so that a file's module fixtures (the paper's
+# experiment, Monte Carlo sets, compiled models) are made once, not once per worker; handing out
+# the long files first lets the two workers end together.  A file not listed follows in its usual
+# order.  The order changes no result.
+LONGEST_FIRST = (
+    "test_benchmarks.py", "oem/test_structured.py", "fem/test_fem.py", "batch/test_batch.py", "test_demo.py",
+    "batch/test_multihost.py", "test_docs.py", "cli/test_cli.py", "oem/test_compile_once.py",
+    "oem/test_estimate.py", "fem/test_fem_unstable.py", "batch/test_campaign.py", "oem/test_per_maneuver.py",
+    "results/test_plot.py", "fem/test_fem_monte_carlo.py", "fem/test_fem_gust.py", "model/test_hold.py",
+    "fem/test_fem_per_maneuver.py", "oem/test_compile_level.py", "oem/test_reliability_engine.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    tests = os.path.dirname(os.path.abspath(__file__))
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+
+    def key(item):
+        return rank.get(os.path.relpath(str(item.path), tests).replace(os.sep, "/"), len(rank))
+
+    items.sort(key=key)  # stable: the tests of a file, and the files not listed, keep their order
+
 
 @pytest.fixture(autouse=True)
 def _release_compiled_programs_near_the_map_limit():
