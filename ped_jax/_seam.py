@@ -194,10 +194,9 @@ def estimate_batch_rounds(model, maneuvers, *, batch_size=None, passes_per_round
 def _memory_reading(memory_bytes, seen: dict):
     """While the block runs, every device reads ``memory_bytes`` free (None: as measured) and
     ``seen["lane_bytes"]`` gets the bytes of a lane that the lane count is sized by."""
-    from ._batch import _estimate_batch as _estimate
-    from ._batch import _rounds
+    from ._batch import _estimate_batch, _rounds
 
-    measured_free, measured_lanes = _rounds._free_memory, _estimate.memory_lanes
+    measured_free, measured_lanes = _rounds._free_memory, _estimate_batch.memory_lanes
 
     def lanes(st, pool, placement):
         seen["lane_bytes"] = _rounds.lane_bytes(st, pool)
@@ -207,11 +206,11 @@ def _memory_reading(memory_bytes, seen: dict):
         if isinstance(memory_bytes, bool) or not isinstance(memory_bytes, int) or memory_bytes < 0:
             raise ValueError(f"memory_bytes: must be an integer >= 0 or None, got {memory_bytes!r}")
         _rounds._free_memory = lambda device: memory_bytes
-    _estimate.memory_lanes = lanes
+    _estimate_batch.memory_lanes = lanes
     try:
         yield
     finally:
-        _rounds._free_memory, _estimate.memory_lanes = measured_free, measured_lanes
+        _rounds._free_memory, _estimate_batch.memory_lanes = measured_free, measured_lanes
 
 
 def fem_functions(model, maneuvers, start=None, fixed=(), *, process_noise=None, integrator="rk4"):
